@@ -1,0 +1,1 @@
+mocap_library(mocap_acquisition LINKS mocap_drivers Threads::Threads)

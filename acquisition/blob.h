@@ -1,0 +1,22 @@
+// A detected bright spot in one camera image.
+#pragma once
+
+#include <cstdint>
+
+namespace mocap {
+
+struct Blob {
+  // Sub-pixel centroid in pixel coordinates; the centre of the top-left pixel
+  // is (0, 0), x to the right, y down (OpenCV's convention).
+  double x = 0.0;
+  double y = 0.0;
+  double area_px = 0.0;       // thresholded pixels in the component
+  double intensity = 0.0;     // background-subtracted sum over the centroid window (DN)
+  double peak = 0.0;          // brightest pixel value (DN)
+  double roundness = 0.0;     // minor/major axis ratio from second moments, 1 = circle
+  int bbox_x = 0, bbox_y = 0, bbox_w = 0, bbox_h = 0;  // thresholded pixels, inclusive box
+  bool saturated = false;     // at least one pixel at the format's maximum
+  bool touches_border = false;
+};
+
+}  // namespace mocap

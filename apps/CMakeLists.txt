@@ -1,0 +1,10 @@
+file(GLOB app_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
+list(FILTER app_sources EXCLUDE REGEX "(_test|_bench|main)\\.cc$")
+add_library(mocap_apps STATIC ${app_sources})
+target_include_directories(mocap_apps PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(mocap_apps PUBLIC mocap_acquisition mocap_triangulation mocap_sim_devices
+  mocap_formats mocap_fitting mocap_drivers spdlog::spdlog CLI11::CLI11 nlohmann_json::nlohmann_json)
+add_executable(mocap main.cc)
+target_link_libraries(mocap PRIVATE mocap_apps)
+# `build/mocap` is what the README and the Makefile run.
+set_target_properties(mocap PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR})

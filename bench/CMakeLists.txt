@@ -1,0 +1,15 @@
+# One benchmark program per *_bench.cc here or beside the code it measures.
+file(GLOB bench_sources CONFIGURE_DEPENDS
+  ${PROJECT_SOURCE_DIR}/bench/*_bench.cc
+  ${PROJECT_SOURCE_DIR}/acquisition/*_bench.cc
+  ${PROJECT_SOURCE_DIR}/triangulation/*_bench.cc
+  ${PROJECT_SOURCE_DIR}/sim_devices/*_bench.cc)
+set(bench_targets)
+foreach(src ${bench_sources})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE mocap_apps benchmark::benchmark ${OpenCV_LIBS})
+  target_include_directories(${name} PRIVATE ${OpenCV_INCLUDE_DIRS})
+  set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)
+  list(APPEND bench_targets ${name})
+endforeach()

@@ -1,18 +1,142 @@
 #include "apps/cli.h"
 
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+
 #include <CLI/CLI.hpp>
+#include <cstdio>
+#include <iostream>
+#include <sstream>
+
+#include "apps/backends.h"
+#include "apps/demo.h"
 
 namespace mocap::apps {
+namespace {
+
+// "CAM:FROM:TO" (camera index, seconds) -> an outage of the simulated rig.
+bool parseOutage(const std::string& text, sim::CameraOutage* out) {
+  std::istringstream in(text);
+  char c1 = 0, c2 = 0;
+  if (!(in >> out->camera >> c1 >> out->from_s >> c2 >> out->until_s) || c1 != ':' || c2 != ':')
+    return false;
+  return in.peek() == EOF;
+}
+
+void printDemoTable(const DemoSummary& s) {
+  std::printf("\n%-28s %10s %10s %10s %10s\n", "stage (per frame set)", "mean ms", "p50 ms", "p99 ms", "max ms");
+  for (const StageTiming& st : s.stages)
+    std::printf("%-28s %10.3f %10.3f %10.3f %10.3f\n", st.stage.c_str(), st.ms.mean, st.ms.p50, st.ms.p99, st.ms.max);
+  std::printf("\n%-34s %s\n", "figure", "value");
+  std::printf("%-34s %d\n", "cameras", s.cameras);
+  std::printf("%-34s %llu at %.0f fps (%llu partial sets)\n", "frame sets", (unsigned long long)s.frames, s.fps,
+              (unsigned long long)s.partial_sets);
+  std::printf("%-34s %llu\n", "frames dropped (all cameras)", (unsigned long long)s.frames_dropped);
+  std::printf("%-34s %.2f\n", "blobs per camera frame", s.blobs_per_frame);
+  std::printf("%-34s %.2f\n", "3D markers per frame set", s.markers_per_frame);
+  std::printf("%-34s %.3f / %.3f / %.3f mm\n", "3D error RMS / p99 / max", s.reconstruction_mm.rms,
+              s.reconstruction_mm.p99, s.reconstruction_mm.max);
+  std::printf("%-34s %.4f px\n", "reprojection RMS", s.reprojection_rms_px);
+  std::printf("%-34s %.2f %%\n", "reconstructed (seen by >= 2 cams)", 100.0 * s.completeness);
+  std::printf("%-34s %.3f %%\n", "ghosts (> 10 mm from any marker)", 100.0 * s.ghost_fraction);
+  std::printf("%-34s %.2f %% of frames, %.3f %% of markers\n", "correct labels", 100.0 * s.label_accuracy,
+              100.0 * s.marker_label_accuracy);
+  std::printf("%-34s %llu\n", "identity switches", (unsigned long long)s.id_switches);
+  std::printf("%-34s %.2f s\n", "wall time", s.wall_s);
+}
+
+int runDemoCommand(DemoOptions options, const std::vector<std::string>& outages) {
+  for (const std::string& o : outages) {
+    sim::CameraOutage outage;
+    if (!parseOutage(o, &outage)) {
+      std::cerr << "mocap demo: --outage: expected CAM:FROM_S:UNTIL_S (e.g. 2:3.0:4.5), got '" << o << "'\n";
+      return 2;
+    }
+    options.faults.outages.push_back(outage);
+  }
+  std::string error;
+  if (!options.IsValid(&error)) {
+    std::cerr << "mocap demo: " << error << "\nRun 'mocap demo --help' for the options.\n";
+    return 2;
+  }
+  const bool tty = isatty(fileno(stderr));
+  std::fprintf(stderr, "mocap demo: %s, %d simulated cameras, %.1f s at %.0f fps, seed %llu -> %s/\n",
+               options.scenario.c_str(), options.cameras, options.seconds, options.fps,
+               (unsigned long long)options.seed, options.out_dir.c_str());
+  std::uint64_t last_decile = 0;
+  const auto progress = [&](std::uint64_t done, std::uint64_t total, const DemoSummary& s) {
+    if (tty) {
+      std::fprintf(stderr, "\r  frame %6llu / %llu  %5.1f markers  3D RMS %.3f mm  ghosts %.2f %%   ",
+                   (unsigned long long)done, (unsigned long long)total, s.markers_per_frame,
+                   s.reconstruction_mm.rms, 100.0 * s.ghost_fraction);
+    } else if (done * 10 / total > last_decile) {
+      last_decile = done * 10 / total;
+      std::fprintf(stderr, "  %3llu %%  frame %llu / %llu\n", (unsigned long long)(last_decile * 10),
+                   (unsigned long long)done, (unsigned long long)total);
+    }
+  };
+  try {
+    const DemoSummary summary = runDemo(options, progress);
+    if (tty) std::fprintf(stderr, "\n");
+    printDemoTable(summary);
+    std::printf("\nwrote %s/summary.json, %s/markers.csv, %s/model.yaml\n", options.out_dir.c_str(),
+                options.out_dir.c_str(), options.out_dir.c_str());
+  } catch (const std::exception& e) {
+    std::cerr << "\nmocap demo: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
+
+int runDevicesCommand(int cameras) {
+  drivers::CameraManager manager;
+  registerBackends(&manager, cameras);
+  std::printf("%-16s %-8s %-30s %-22s %-11s %s\n", "id", "backend", "model", "serial", "resolution", "max fps");
+  for (const drivers::CameraInfo& info : manager.enumerate()) {
+    std::printf("%-16s %-8s %-30s %-22s %4dx%-6d %.0f\n", info.id.c_str(), info.backend.c_str(),
+                info.model.c_str(), info.serial.c_str(), info.capabilities.sensor_width,
+                info.capabilities.sensor_height, info.capabilities.max_frame_rate_hz);
+  }
+  return 0;
+}
+
+}  // namespace
 
 int runCli(int argc, char** argv) {
   CLI::App app{"mocap: optical motion capture for a small marker rig"};
   app.require_subcommand(1);
+
+  DemoOptions demo;
+  std::vector<std::string> outages;
+  CLI::App* demo_cmd = app.add_subcommand("demo", "Run the whole chain on the simulated rig and score it");
+  demo_cmd->add_option("--scenario", demo.scenario, "Subject: arm | leg | wand")->capture_default_str();
+  demo_cmd->add_option("--cameras", demo.cameras, "Simulated cameras on the ring (2..16)")->capture_default_str();
+  demo_cmd->add_option("--seconds", demo.seconds, "Length of the capture")->capture_default_str();
+  demo_cmd->add_option("--fps", demo.fps, "Trigger rate of the rig")->capture_default_str();
+  demo_cmd->add_option("--seed", demo.seed, "Seed of the simulated world")->capture_default_str();
+  demo_cmd->add_option("--out", demo.out_dir, "Output folder")->capture_default_str();
+  demo_cmd->add_flag("--realtime", demo.realtime, "Pace the simulated cameras by the wall clock");
+  demo_cmd->add_flag("--dense", demo.dense, "Dense marker set (>= 15 per segment)");
+  demo_cmd->add_option("--sta-mm", demo.sta_mm, "Soft-tissue artefact, RMS displacement per marker (mm)")
+      ->capture_default_str();
+  demo_cmd->add_option("--drop-probability", demo.faults.drop_probability, "Fault: frame loss probability")
+      ->capture_default_str();
+  demo_cmd->add_option("--jitter-ns", demo.faults.timestamp_jitter_ns, "Fault: device timestamp jitter (sigma, ns)")
+      ->capture_default_str();
+  demo_cmd->add_option("--outage", outages, "Fault: camera CAM offline from FROM_S until UNTIL_S (CAM:FROM_S:UNTIL_S)");
+
+  int device_cameras = 4;
+  CLI::App* devices_cmd = app.add_subcommand("devices", "List the cameras of every backend");
+  devices_cmd->add_option("--sim-cameras", device_cameras, "Cameras of the simulated rig")->capture_default_str();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
   }
-  return 0;
+  if (demo_cmd->parsed()) return runDemoCommand(demo, outages);
+  if (devices_cmd->parsed()) return runDevicesCommand(device_cameras);
+  return 2;
 }
 
 }  // namespace mocap::apps

@@ -1,0 +1,34 @@
+# mocaprig: the two commands a new user runs are `make demo` and `make test`.
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+GENERATOR := $(shell command -v ninja >/dev/null 2>&1 && echo Ninja || echo "Unix Makefiles")
+RELEASE_DIR ?= build
+TEST_DIR ?= build-test
+SANITIZE_DIR ?= build-asan
+DEMO_ARGS ?=
+
+.PHONY: deps demo build test bench sanitize clean
+
+deps:
+	@bash scripts/deps.sh
+
+# Release build; `build/mocap` is the program.
+build: deps
+	@cmake -S . -B $(RELEASE_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=Release -DMOCAP_BUILD_TESTS=OFF >/dev/null
+	@cmake --build $(RELEASE_DIR) -j $(JOBS) --target mocap
+
+demo: build
+	./$(RELEASE_DIR)/mocap demo $(DEMO_ARGS)
+
+# RelWithDebInfo build of everything, then every test.
+test: deps
+	@cmake -S . -B $(TEST_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DMOCAP_BUILD_BENCH=ON >/dev/null
+	@cmake --build $(TEST_DIR) -j $(JOBS)
+	cd $(TEST_DIR) && ctest --output-on-failure -j $(JOBS)
+
+bench: deps
+	@cmake -S . -B $(RELEASE_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=Release -DMOCAP_BUILD_TESTS=OFF >/dev/null
+	@cmake --build $(RELEASE_DIR) -j $(JOBS)
+	@for b in $(RELEASE_DIR)/bench/*_bench; do echo "== $$b"; $$b --benchmark_min_time=0.2 || exit 1; done
+
+clean:
+	rm -rf $(RELEASE_DIR) $(TEST_DIR) $(SANITIZE_DIR)

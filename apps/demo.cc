@@ -1,0 +1,307 @@
+#include "apps/demo.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+
+#include "acquisition/blob_detector.h"
+#include "apps/subject_model.h"
+#include "drivers/camera_manager.h"
+#include "formats/model_file.h"
+#include "triangulation/reconstruction.h"
+#include "triangulation/tracker.h"
+
+namespace mocap::apps {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double msSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// One camera's next frame, held until its frame set is processed.
+struct Head {
+  drivers::FrameBuffer* buffer = nullptr;
+  bool absent = false;  // gave up waiting this round (disconnected or silent)
+};
+
+}  // namespace
+
+bool DemoOptions::IsValid(std::string* error) const {
+  if (scenario != "arm" && scenario != "leg" && scenario != "wand") {
+    *error = "--scenario: expected arm, leg or wand, got '" + scenario + "'";
+    return false;
+  }
+  if (cameras < 2) {
+    *error = "--cameras: " + std::to_string(cameras) +
+             " is too few: a marker's 3D position needs rays from at least two cameras "
+             "(one camera only gives a direction, not a depth); use 2..16";
+    return false;
+  }
+  if (cameras > 16) {
+    *error = "--cameras: expected 2..16, got " + std::to_string(cameras);
+    return false;
+  }
+  if (!(seconds > 0 && seconds <= 3600)) {
+    *error = "--seconds: expected (0, 3600], got " + std::to_string(seconds);
+    return false;
+  }
+  if (!(fps >= 1 && fps <= 1000)) {
+    *error = "--fps: expected 1..1000, got " + std::to_string(fps);
+    return false;
+  }
+  if (!(sta_mm >= 0 && sta_mm <= 50)) {
+    *error = "--sta-mm: expected 0..50, got " + std::to_string(sta_mm);
+    return false;
+  }
+  return faults.IsValid(error);
+}
+
+DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
+  std::string error;
+  if (!options.IsValid(&error)) throw std::invalid_argument(error);
+  const auto wall_start = Clock::now();
+
+  sim::SimRigOptions rig_options;
+  rig_options.rig.cameras = options.cameras;
+  rig_options.scenario = options.scenario;
+  rig_options.trigger_rate_hz = options.fps;
+  rig_options.seed = options.seed;
+  rig_options.pacing = options.realtime ? sim::Pacing::Realtime : sim::Pacing::Offline;
+  rig_options.subject.dense = options.dense;
+  rig_options.subject.sta_rms_m = options.sta_mm / 1000.0;
+  rig_options.subject.duration_hint_s = options.seconds;
+  rig_options.faults = options.faults;
+  auto rig = std::make_shared<sim::SimRig>(rig_options);
+
+  // The subject's model file is the labeller's only knowledge of the subject.
+  std::filesystem::create_directories(options.out_dir);
+  const std::string model_path = (std::filesystem::path(options.out_dir) / "model.yaml").string();
+  formats::writeModelFile(model_path, modelFromSubject(rig->subject()));
+  const formats::SubjectModel model = formats::readModelFile(model_path);
+  const MarkerTemplate marker_template = templateFromModel(model, model_path);
+  // Scoring only: template label index -> the simulator's marker index.
+  const std::vector<int> label_to_truth = labelToSubjectIndex(marker_template, rig->subject());
+
+  drivers::CameraManager manager;
+  manager.addBackend(std::make_unique<sim::SimBackend>(rig));
+  std::vector<std::unique_ptr<drivers::Camera>> cameras;
+  for (const drivers::CameraInfo& info : manager.enumerate()) {
+    auto camera = manager.open(info.id, &error);
+    if (!camera) throw std::runtime_error(error);
+    drivers::CameraConfiguration config = camera->defaultConfiguration();
+    config.trigger_mode = drivers::TriggerMode::Hardware;
+    config.frame_rate_hz = options.fps;
+    config.exposure_us = std::min(500.0, 0.5e6 / options.fps);
+    config.buffer_count = 16;
+    const drivers::ValidationResult v = camera->validate(&config);
+    if (v.status == drivers::ValidationStatus::Invalid)
+      throw std::runtime_error(info.id + ": " + v.summary());
+    if (!camera->configure(config, &error)) throw std::runtime_error(error);
+    cameras.push_back(std::move(camera));
+  }
+  const std::size_t n = cameras.size();
+  std::vector<BlobDetector> detectors;
+  for (std::size_t c = 0; c < n; ++c)
+    detectors.emplace_back(defaultBlobOptions(cameras[c]->configuration().pixel_format));
+
+  ReconstructionOptions reconstruction_options;
+  reconstruction_options.marker_diameter_m = rig_options.subject.marker_diameter_m;
+  Reconstructor reconstructor(rig->cameras(), reconstruction_options);
+  Tracker tracker(marker_template, TrackerOptions{});
+
+  std::ofstream csv((std::filesystem::path(options.out_dir) / "markers.csv").string());
+  if (!csv) throw std::runtime_error(options.out_dir + "/markers.csv: cannot write");
+  csv << "frame,time_s,label,x_m,y_m,z_m\n" << std::setprecision(9);
+  std::vector<std::string> flat_labels;
+  for (const auto& segment : marker_template.segments)
+    for (const std::string& label : segment.labels) flat_labels.push_back(label);
+
+  for (auto& camera : cameras)
+    if (!camera->start(&error)) throw std::runtime_error(error);
+
+  const auto total = static_cast<std::uint64_t>(std::llround(options.seconds * options.fps));
+  const auto frame_wait = options.realtime ? std::chrono::nanoseconds(static_cast<std::int64_t>(3e9 / options.fps))
+                                           : std::chrono::nanoseconds(std::chrono::seconds(2));
+  std::vector<Head> heads(n);
+  std::vector<std::vector<Blob>> blobs(n);
+  std::vector<std::vector<Centroid2D>> centroids(n);
+  std::vector<Marker3D> markers;
+  std::vector<TrackedMarker> tracked;
+  std::vector<Eigen::Vector3d> points;
+  std::vector<double> residuals;
+  std::vector<int> seen_by, label_truth, track_ids;
+  std::vector<char> delivered(n, 0);
+  std::vector<double> detect_ms, reconstruct_ms, track_ms, wait_ms;
+  ReconstructionScore reconstruction_score;
+  LabelScore label_score;
+  DemoSummary summary;
+  summary.cameras = static_cast<int>(n);
+  summary.fps = options.fps;
+  std::uint64_t blob_count = 0, camera_frames = 0, marker_count = 0;
+  auto last_progress = Clock::now();
+
+  std::uint64_t next = 0;  // the trigger sequence we expect next
+  while (next < total) {
+    const auto wait_start = Clock::now();
+    for (std::size_t c = 0; c < n; ++c) {
+      Head& h = heads[c];
+      h.absent = false;
+      if (h.buffer) continue;
+      const auto deadline = Clock::now() + frame_wait;
+      while (!h.buffer) {
+        h.buffer = cameras[c]->waitFrame(std::chrono::milliseconds(5));
+        if (h.buffer) break;
+        if (!cameras[c]->connected() || Clock::now() >= deadline) {
+          h.absent = true;
+          break;
+        }
+      }
+    }
+    wait_ms.push_back(msSince(wait_start));
+    std::uint64_t k = UINT64_MAX;
+    for (const Head& h : heads)
+      if (h.buffer) k = std::min(k, h.buffer->metadata().trigger_sequence);
+    if (k == UINT64_MAX) {
+      // No camera delivered: the whole rig is silent for this trigger.
+      ++next;
+      continue;
+    }
+    if (k >= total) break;
+    next = k + 1;
+
+    const auto detect_start = Clock::now();
+    std::size_t in_set = 0;
+    for (std::size_t c = 0; c < n; ++c) {
+      centroids[c].clear();
+      delivered[c] = 0;
+      Head& h = heads[c];
+      if (!h.buffer || h.buffer->metadata().trigger_sequence != k) continue;
+      ++in_set;
+      delivered[c] = 1;
+      if (h.buffer->metadata().status == drivers::FrameStatus::Success) {
+        detectors[c].detect(h.buffer->image(), &blobs[c]);
+        for (const Blob& b : blobs[c])
+          centroids[c].push_back(Centroid2D{Eigen::Vector2d(b.x, b.y), 2.0 * std::sqrt(b.area_px / M_PI)});
+        blob_count += blobs[c].size();
+        ++camera_frames;
+      }
+      cameras[c]->release(h.buffer);
+      h.buffer = nullptr;
+    }
+    if (in_set < n) ++summary.partial_sets;
+    detect_ms.push_back(msSince(detect_start));
+
+    const auto reconstruct_start = Clock::now();
+    reconstructor.reconstruct(centroids, &markers);
+    reconstruct_ms.push_back(msSince(reconstruct_start));
+
+    points.clear();
+    residuals.clear();
+    for (const Marker3D& m : markers) {
+      points.push_back(m.position_in_world);
+      residuals.push_back(m.reprojection_rms_px);
+    }
+    const double t = rig->triggerTime(k);
+    const auto track_start = Clock::now();
+    tracker.update(t, points, &tracked);
+    track_ms.push_back(msSince(track_start));
+    marker_count += markers.size();
+
+    // Scoring against the truth of this trigger, counting only the cameras that
+    // delivered it.
+    const sim::RigTruth truth = rig->truth(t);
+    seen_by.assign(truth.subject.markers_in_world.size(), 0);
+    for (std::size_t c = 0; c < n; ++c) {
+      if (!delivered[c]) continue;
+      for (const sim::ProjectedMarker& p : truth.seen[c]) ++seen_by[static_cast<std::size_t>(p.marker_index)];
+    }
+    const std::vector<int> match =
+        reconstruction_score.addFrame(truth.subject.markers_in_world, seen_by, points, residuals);
+    label_truth.assign(points.size(), -1);
+    track_ids.assign(points.size(), -1);
+    std::vector<int> labels(points.size(), -1);
+    for (const TrackedMarker& tm : tracked) {
+      const auto i = static_cast<std::size_t>(tm.input_index);
+      track_ids[i] = tm.track_id;
+      labels[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
+      csv << k << ',' << t << ',' << (tm.label >= 0 ? flat_labels[static_cast<std::size_t>(tm.label)] : "")
+          << ',' << tm.position_in_world.x() << ',' << tm.position_in_world.y() << ','
+          << tm.position_in_world.z() << '\n';
+    }
+    label_score.addFrame(match, labels, track_ids);
+    ++summary.frames;
+
+    if (progress && msSince(last_progress) > 200) {
+      last_progress = Clock::now();
+      summary.markers_per_frame = double(marker_count) / double(summary.frames);
+      summary.ghost_fraction = reconstruction_score.ghostFraction();
+      summary.reconstruction_mm = reconstruction_score.error_mm();
+      progress(k + 1, total, summary);
+    }
+  }
+  for (std::size_t c = 0; c < n; ++c) {
+    cameras[c]->stop();
+    if (heads[c].buffer) cameras[c]->release(heads[c].buffer);
+    while (drivers::FrameBuffer* b = cameras[c]->waitFrame(std::chrono::nanoseconds(0))) cameras[c]->release(b);
+    const drivers::CameraCounters counters = cameras[c]->counters();
+    summary.frames_dropped += counters.dropped;
+  }
+  csv.close();
+  if (!csv) throw std::runtime_error(options.out_dir + "/markers.csv: write failed");
+
+  summary.wall_s = std::chrono::duration<double>(Clock::now() - wall_start).count();
+  summary.blobs_per_frame = camera_frames ? double(blob_count) / double(camera_frames) : 0.0;
+  summary.markers_per_frame = summary.frames ? double(marker_count) / double(summary.frames) : 0.0;
+  summary.reconstruction_mm = reconstruction_score.error_mm();
+  summary.reprojection_rms_px = reconstruction_score.reprojectionRmsPx();
+  summary.completeness = reconstruction_score.completeness();
+  summary.ghost_fraction = reconstruction_score.ghostFraction();
+  summary.id_switches = label_score.idSwitches();
+  summary.label_accuracy = label_score.frameAccuracy();
+  summary.marker_label_accuracy = label_score.markerAccuracy();
+  summary.stages = {{"wait for frames (render)", summarise(wait_ms)},
+                    {"blob detection", summarise(detect_ms)},
+                    {"triangulation", summarise(reconstruct_ms)},
+                    {"tracking + labels", summarise(track_ms)}};
+  writeSummaryJson((std::filesystem::path(options.out_dir) / "summary.json").string(), summary);
+  return summary;
+}
+
+void writeSummaryJson(const std::string& path, const DemoSummary& s) {
+  nlohmann::json j;
+  j["version"] = 1;
+  j["cameras"] = s.cameras;
+  j["frames"] = s.frames;
+  j["fps"] = s.fps;
+  j["wall_s"] = s.wall_s;
+  j["frames_dropped"] = s.frames_dropped;
+  j["partial_frame_sets"] = s.partial_sets;
+  j["blobs_per_frame"] = s.blobs_per_frame;
+  j["markers_per_frame"] = s.markers_per_frame;
+  j["reconstruction_rms_mm"] = s.reconstruction_mm.rms;
+  j["reconstruction_p99_mm"] = s.reconstruction_mm.p99;
+  j["reconstruction_max_mm"] = s.reconstruction_mm.max;
+  j["reprojection_rms_px"] = s.reprojection_rms_px;
+  j["completeness"] = s.completeness;
+  j["ghost_fraction"] = s.ghost_fraction;
+  j["id_switches"] = s.id_switches;
+  j["label_accuracy"] = s.label_accuracy;
+  j["marker_label_accuracy"] = s.marker_label_accuracy;
+  for (const StageTiming& st : s.stages)
+    j["stages_ms"][st.stage] = {{"mean", st.ms.mean}, {"p50", st.ms.p50}, {"p99", st.ms.p99}, {"max", st.ms.max}};
+  std::ofstream f(path);
+  if (!f) throw std::runtime_error(path + ": cannot write");
+  f << j.dump(2) << "\n";
+  if (!f) throw std::runtime_error(path + ": write failed");
+}
+
+}  // namespace mocap::apps

@@ -1,0 +1,63 @@
+// `mocap demo`: the whole chain on the simulated rig — cameras render frames,
+// blobs are detected, matched across views and triangulated, tracked and
+// labelled from the subject's model file — scored against the ground truth.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "apps/scoring.h"
+#include "sim_devices/sim_backend.h"
+
+namespace mocap::apps {
+
+struct DemoOptions {
+  std::string scenario = "arm";  // arm | leg | wand
+  int cameras = 4;
+  double seconds = 10.0;
+  double fps = 120.0;
+  std::uint64_t seed = 1;
+  std::string out_dir = "demo-out";
+  bool realtime = false;          // pace the simulated clock by the wall clock
+  bool dense = false;
+  double sta_mm = 0.0;            // soft-tissue artefact, RMS per marker
+  sim::FaultOptions faults;
+  bool IsValid(std::string* error) const;
+};
+
+struct StageTiming {
+  std::string stage;
+  Percentiles ms;  // per frame set
+};
+
+struct DemoSummary {
+  int cameras = 0;
+  std::uint64_t frames = 0;          // frame sets processed
+  double fps = 0;
+  double wall_s = 0;
+  std::uint64_t frames_dropped = 0;  // over all cameras (device counters)
+  std::uint64_t partial_sets = 0;    // frame sets missing at least one camera
+  double blobs_per_frame = 0;        // per camera frame
+  double markers_per_frame = 0;      // 3D markers per frame set
+  Percentiles reconstruction_mm;
+  double reprojection_rms_px = 0;
+  double completeness = 0;           // of markers seen by >= 2 cameras
+  double ghost_fraction = 0;
+  std::uint64_t id_switches = 0;
+  double label_accuracy = 0;         // frames with every marker correctly labelled
+  double marker_label_accuracy = 0;  // markers correctly labelled
+  std::vector<StageTiming> stages;
+};
+
+// Progress callback: (frame sets done, total).
+using ProgressFn = std::function<void(std::uint64_t, std::uint64_t, const DemoSummary&)>;
+
+// Runs the pipeline and writes out_dir/{summary.json, markers.csv, model.yaml}.
+// Throws std::runtime_error on a failure that stops the run.
+DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress = {});
+
+void writeSummaryJson(const std::string& path, const DemoSummary& summary);
+
+}  // namespace mocap::apps

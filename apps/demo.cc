@@ -237,7 +237,7 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
           << ',' << tm.position_in_world.x() << ',' << tm.position_in_world.y() << ','
           << tm.position_in_world.z() << '\n';
     }
-    label_score.addFrame(match, labels, track_ids);
+    summary.label_timeline.emplace_back(k, label_score.addFrame(match, labels, track_ids));
     ++summary.frames;
 
     if (progress && msSince(last_progress) > 200) {

@@ -49,6 +49,8 @@ struct DemoSummary {
   double label_accuracy = 0;         // frames with every marker correctly labelled
   double marker_label_accuracy = 0;  // markers correctly labelled
   std::vector<StageTiming> stages;
+  // Per processed frame set: (trigger sequence, every marker correctly labelled).
+  std::vector<std::pair<std::uint64_t, bool>> label_timeline;
 };
 
 // Progress callback: (frame sets done, total).

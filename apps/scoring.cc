@@ -69,7 +69,7 @@ double ReconstructionScore::reprojectionRmsPx() const {
   return outputs_ ? std::sqrt(reprojection_sq_sum_ / static_cast<double>(outputs_)) : 0.0;
 }
 
-void LabelScore::addFrame(std::span<const int> truth_index, std::span<const int> label,
+bool LabelScore::addFrame(std::span<const int> truth_index, std::span<const int> label,
                           std::span<const int> track) {
   ++frames_;
   bool all_correct = true;
@@ -92,6 +92,7 @@ void LabelScore::addFrame(std::span<const int> truth_index, std::span<const int>
     }
   }
   if (all_correct) ++correct_frames_;
+  return all_correct;
 }
 
 }  // namespace mocap::apps

@@ -54,7 +54,8 @@ class LabelScore {
   // truth_index[i]: true marker matched by output point i (-1 ghost);
   // label[i]: the tracker's label index (-1 none); track[i]: its track id.
   // True labels are the true marker indices (the template uses the same order).
-  void addFrame(std::span<const int> truth_index, std::span<const int> label,
+  // Returns whether this frame was correct.
+  bool addFrame(std::span<const int> truth_index, std::span<const int> label,
                 std::span<const int> track);
   double frameAccuracy() const { return frames_ ? double(correct_frames_) / double(frames_) : 1.0; }
   double markerAccuracy() const { return markers_ ? double(correct_markers_) / double(markers_) : 1.0; }

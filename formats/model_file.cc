@@ -21,6 +21,10 @@ bool SubjectModel::hasRestPositions() const {
   return !segments.empty();
 }
 
+namespace {
+SubjectModel parseModel(const std::string& path, const YAML::Node& root);
+}
+
 SubjectModel readModelFile(const std::string& path) {
   YAML::Node root;
   try {
@@ -30,6 +34,17 @@ SubjectModel readModelFile(const std::string& path) {
   } catch (const YAML::Exception& e) {
     throw std::runtime_error(path + ": not valid YAML: " + e.what());
   }
+  try {
+    return parseModel(path, root);
+  } catch (const YAML::Exception& e) {
+    // A value of the wrong type (a word where a number belongs); yaml-cpp's
+    // message carries the line and column.
+    throw std::runtime_error(path + ": wrong type of value: " + e.what());
+  }
+}
+
+namespace {
+SubjectModel parseModel(const std::string& path, const YAML::Node& root) {
   if (!root.IsMap()) fail(path, "(top level)", "expected a mapping with version, segments, joints");
   SubjectModel model;
   if (!root["version"]) fail(path, "version", "missing (expected " + std::to_string(kModelFileVersion) + ")");
@@ -97,6 +112,7 @@ SubjectModel readModelFile(const std::string& path) {
   }
   return model;
 }
+}  // namespace
 
 void writeModelFile(const std::string& path, const SubjectModel& model) {
   YAML::Emitter out;

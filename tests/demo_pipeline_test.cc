@@ -1,0 +1,118 @@
+// The whole chain on the simulated rig, asserted against the simulator's truth:
+// the figures the README promises for `mocap demo`.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "apps/demo.h"
+
+namespace mocap::apps {
+namespace {
+
+std::string outDir(const std::string& name) {
+  return (std::filesystem::temp_directory_path() / ("mocap_demo_test_" + name)).string();
+}
+
+TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
+  DemoOptions options;  // arm, 4 cameras, 120 fps
+  options.seconds = 10.0;
+  options.out_dir = outDir("default");
+  const DemoSummary s = runDemo(options);
+  EXPECT_EQ(s.frames, 1200u);
+  EXPECT_EQ(s.frames_dropped, 0u);
+  EXPECT_EQ(s.partial_sets, 0u);
+  // Issue targets: 3D RMS <= 0.5 mm with true calibration, >= 99 % of markers
+  // seen by >= 2 cameras reconstructed within 2 mm, ghosts < 0.5 % of output.
+  EXPECT_LE(s.reconstruction_mm.rms, 0.5);
+  EXPECT_LE(s.reconstruction_mm.p99, 2.0);
+  EXPECT_GE(s.completeness, 0.99);
+  EXPECT_LT(s.ghost_fraction, 0.005);
+  EXPECT_LT(s.reprojection_rms_px, 0.2);
+  EXPECT_GT(s.markers_per_frame, 8.0);
+  // Labels: >= 99 % of frames keep every marker's correct label.
+  EXPECT_GE(s.label_accuracy, 0.99);
+  EXPECT_LE(s.id_switches, 2u);
+
+  // The files a user gets.
+  std::ifstream summary_file(options.out_dir + "/summary.json");
+  ASSERT_TRUE(summary_file);
+  const nlohmann::json j = nlohmann::json::parse(summary_file);
+  for (const char* key : {"cameras", "frames", "fps", "wall_s", "frames_dropped", "blobs_per_frame",
+                          "markers_per_frame", "reconstruction_rms_mm", "reconstruction_p99_mm",
+                          "reconstruction_max_mm", "reprojection_rms_px", "ghost_fraction", "id_switches",
+                          "label_accuracy"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_EQ(j["frames"].get<int>(), 1200);
+  std::ifstream csv(options.out_dir + "/markers.csv");
+  std::string header;
+  std::getline(csv, header);
+  EXPECT_EQ(header, "frame,time_s,label,x_m,y_m,z_m");
+  std::size_t rows = 0;
+  for (std::string line; std::getline(csv, line);) ++rows;
+  EXPECT_NEAR(static_cast<double>(rows), s.markers_per_frame * 1200.0, 1.0);
+}
+
+TEST(DemoPipeline, MarkersAreLabelledAgainAfterVanishingForHalfASecond) {
+  DemoOptions options;
+  options.seconds = 4.0;
+  options.out_dir = outDir("blackout");
+  // Every camera blind from 2.0 s to 2.5 s: all markers vanish.
+  for (int c = 0; c < options.cameras; ++c) options.faults.outages.push_back({c, 2.0, 2.5});
+  const DemoSummary s = runDemo(options);
+  std::uint64_t first_after = 0;
+  std::uint64_t first_correct_after = UINT64_MAX;
+  std::uint64_t wrong_after_recovery = 0;
+  for (const auto& [k, correct] : s.label_timeline) {
+    if (k < 300) continue;  // 2.5 s at 120 fps
+    if (first_after == 0) first_after = k;
+    if (correct && first_correct_after == UINT64_MAX) first_correct_after = k;
+    if (!correct && first_correct_after != UINT64_MAX) ++wrong_after_recovery;
+  }
+  ASSERT_GE(first_after, 300u);
+  EXPECT_LE(first_after, 302u);  // the rig delivers again right after 2.5 s
+  ASSERT_NE(first_correct_after, UINT64_MAX);
+  EXPECT_LE(first_correct_after - first_after, 12u);  // labelled again within 0.1 s
+  EXPECT_LE(wrong_after_recovery, 5u);
+  EXPECT_GT(s.frames_dropped, 0u);  // the blind frames are counted, not silent
+}
+
+TEST(DemoPipeline, DroppedFramesAndACameraOutageAreCountedAndSurvived) {
+  DemoOptions options;
+  options.seconds = 3.0;
+  options.out_dir = outDir("faults");
+  options.faults.drop_probability = 0.02;
+  options.faults.outages.push_back({1, 1.0, 2.0});
+  const DemoSummary s = runDemo(options);
+  // Camera 1 misses 120 triggers; the others lose ~2 % each.
+  EXPECT_GE(s.frames_dropped, 120u + 10u);
+  EXPECT_GT(s.partial_sets, 120u);
+  EXPECT_EQ(s.frames, 360u);  // never a whole set lost: three cameras always remain
+  EXPECT_LE(s.reconstruction_mm.rms, 0.6);
+  EXPECT_LT(s.ghost_fraction, 0.01);
+}
+
+TEST(DemoPipeline, SameSeedGivesTheSameResult) {
+  DemoOptions options;
+  options.seconds = 1.0;
+  options.out_dir = outDir("seed_a");
+  const DemoSummary a = runDemo(options);
+  options.out_dir = outDir("seed_b");
+  const DemoSummary b = runDemo(options);
+  EXPECT_EQ(a.reconstruction_mm.rms, b.reconstruction_mm.rms);
+  EXPECT_EQ(a.markers_per_frame, b.markers_per_frame);
+  EXPECT_EQ(a.blobs_per_frame, b.blobs_per_frame);
+}
+
+TEST(DemoOptions, OneCameraIsRefusedWithTheReason) {
+  DemoOptions options;
+  options.cameras = 1;
+  std::string error;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("at least two cameras"), std::string::npos) << error;
+  EXPECT_THROW(runDemo(options), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace mocap::apps

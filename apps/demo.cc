@@ -15,6 +15,7 @@
 #include "apps/subject_model.h"
 #include "drivers/camera_manager.h"
 #include "formats/model_file.h"
+#include "triangulation/marker_predictor.h"
 #include "triangulation/reconstruction.h"
 #include "triangulation/tracker.h"
 
@@ -115,7 +116,16 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
 
   ReconstructionOptions reconstruction_options;
   reconstruction_options.marker_diameter_m = rig_options.subject.marker_diameter_m;
+  // Centroids of the simulated 2-3 px spots are good to ~0.05 px; a tight epipolar
+  // band keeps two-view markers from looking ambiguous.
+  reconstruction_options.epipolar_tolerance_px = 0.35;
+  // The capture volume, padded: subjects reach a little beyond it.
+  reconstruction_options.volume_in_world = Eigen::AlignedBox3d(
+      rig_options.rig.volume_min_in_world - Eigen::Vector3d(0.5, 0.5, 0.1),
+      rig_options.rig.volume_max_in_world + Eigen::Vector3d(0.5, 0.5, 0.5));
   Reconstructor reconstructor(rig->cameras(), reconstruction_options);
+  MarkerPredictor predictor;
+  std::vector<Eigen::Vector3d> predicted;
   Tracker tracker(marker_template, TrackerOptions{});
 
   std::ofstream csv((std::filesystem::path(options.out_dir) / "markers.csv").string());
@@ -200,8 +210,11 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     if (in_set < n) ++summary.partial_sets;
     detect_ms.push_back(msSince(detect_start));
 
+    const double t = rig->triggerTime(k);
     const auto reconstruct_start = Clock::now();
-    reconstructor.reconstruct(centroids, &markers);
+    predictor.predict(t, &predicted);
+    reconstructor.reconstruct(centroids, &markers, nullptr, predicted);
+    predictor.update(t, markers);
     reconstruct_ms.push_back(msSince(reconstruct_start));
 
     points.clear();
@@ -210,7 +223,6 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
       points.push_back(m.position_in_world);
       residuals.push_back(m.reprojection_rms_px);
     }
-    const double t = rig->triggerTime(k);
     const auto track_start = Clock::now();
     tracker.update(t, points, &tracked);
     track_ms.push_back(msSince(track_start));
@@ -222,7 +234,8 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     seen_by.assign(truth.subject.markers_in_world.size(), 0);
     for (std::size_t c = 0; c < n; ++c) {
       if (!delivered[c]) continue;
-      for (const sim::ProjectedMarker& p : truth.seen[c]) ++seen_by[static_cast<std::size_t>(p.marker_index)];
+      for (std::size_t i = 0; i < truth.seen[c].size(); ++i)
+        if (truth.resolvable[c][i]) ++seen_by[static_cast<std::size_t>(truth.seen[c][i].marker_index)];
     }
     const std::vector<int> match =
         reconstruction_score.addFrame(truth.subject.markers_in_world, seen_by, points, residuals);

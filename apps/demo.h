@@ -43,7 +43,7 @@ struct DemoSummary {
   double markers_per_frame = 0;      // 3D markers per frame set
   Percentiles reconstruction_mm;
   double reprojection_rms_px = 0;
-  double completeness = 0;           // of markers seen by >= 2 cameras
+  double completeness = 0;           // of markers seen (resolvably, RigTruth::resolvable) by >= 2 cameras
   double ghost_fraction = 0;
   std::uint64_t id_switches = 0;
   double label_accuracy = 0;         // frames with every marker correctly labelled

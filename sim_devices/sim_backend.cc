@@ -111,10 +111,25 @@ RigTruth SimRig::truth(double time_s) const {
   RigTruth t;
   t.subject = subject_->sample(time_s);
   t.seen.resize(cameras_.size());
+  t.resolvable.resize(cameras_.size());
   std::vector<Spot> spots;
   for (std::size_t c = 0; c < cameras_.size(); ++c) {
     projectMarkers(cameras_[c], t.subject.markers_in_world, options_.subject.marker_diameter_m / 2,
                    t.subject.occluders, &spots, &t.seen[c]);
+    const std::size_t markers = spots.size();  // spots[i] belongs to seen[c][i]
+    for (const Spot& s : reflections_[c]) spots.push_back(s);
+    t.resolvable[c].assign(markers, 1);
+    for (std::size_t i = 0; i < markers; ++i) {
+      for (std::size_t j = 0; j < spots.size(); ++j) {
+        if (j == i) continue;
+        const double gap = (spots[i].centre_px - spots[j].centre_px).norm() - spots[i].radius_px -
+                           spots[j].radius_px;
+        if (gap < RigTruth::kResolvableGapPx) {
+          t.resolvable[c][i] = 0;
+          break;
+        }
+      }
+    }
   }
   return t;
 }

@@ -68,6 +68,11 @@ struct SimRigOptions {
 struct RigTruth {
   SubjectFrame subject;                            // markers, bones, joints in world
   std::vector<std::vector<ProjectedMarker>> seen;  // per camera: markers drawn, true pixels
+  // Per camera, parallel to `seen`: the marker's spot is clear of every other spot
+  // (marker or reflection) by at least kResolvableGapPx between their edges, so a
+  // detector can see it as a blob of its own rather than part of a merged one.
+  std::vector<std::vector<char>> resolvable;
+  static constexpr double kResolvableGapPx = 1.0;
 };
 
 class SimRig {

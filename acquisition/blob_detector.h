@@ -1,0 +1,117 @@
+// Bright-spot (marker) detection in one IR camera frame.
+//
+// Method. A pixel is "lit" when its value >= threshold_dn. Rows are scanned with
+// SSE2 (64 bytes per step; a portable scalar loop elsewhere): a frame is ~99 %
+// dark, so most 64-byte spans are rejected with one max-reduction and one
+// compare, and only blocks with lit pixels are run-length encoded. Each run is
+// unioned (union-find) with the runs of the previous row it touches under
+// 8-connectivity, so no per-pixel label image is written. A component is
+// measured as soon as a row adds nothing to it, while its rows are still in
+// cache (a second pass would miss in L2 for every blob). Its area, bounding box
+// and roundness come from its runs in closed form; roundness is
+// sqrt(lambda_min / lambda_max) of the second-moment matrix of the union of its
+// pixel squares (centre moments + 1/12 on the diagonal, so one pixel is 1 and a
+// 1x2 pair is 0.5). The centroid is the intensity-weighted mean
+//   x = sum(w x) / sum(w),  w = max(0, value - background_dn),
+// over the lit pixels PLUS a halo: the unlit pixels within halo_px (Chebyshev
+// distance) of them. Thresholding alone drops the dim skirt of a blurred spot and
+// biases the centroid toward the pixel grid; the halo restores it, as OptiTrack's
+// precision mode does (blurred 3 px Mono8 spot, PSF sigma 0.6 px: RMS error
+// 0.048 px without a halo, 0.005 px with halo_px = 1). Lit pixels of another
+// component inside a halo of 2 are not counted; an unlit pixel in the halos of
+// two nearby blobs counts for both. The sums are integers (sum(w) = sum(v) -
+// background * count over the pixels with v > background), so the result does
+// not depend on the order of the pixels, nor on the format up to scale.
+//
+// Limits. Two overlapping spots form ONE component (lit pixels connect them); its
+// centroid is their intensity-weighted mean and its roundness is low (two 5 px
+// spots 4 px apart: ~0.6), so min_roundness can reject it. A blob whose centroid
+// window (lit pixels + halo) is cut by the image border is kept but flagged
+// touches_border (with halo_px = 1: a lit pixel on the border): the missing part
+// biases its centroid. Pixels at the format's maximum set `saturated`; a
+// symmetric saturated spot still centres within 0.05 px, a saturated merged one
+// does not.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "acquisition/blob.h"
+#include "drivers/image.h"
+
+namespace mocap {
+
+struct BlobDetectorOptions {
+  // Values are in the image's own DN (0..255 for Mono8, 0..4095 for Mono12,
+  // 0..65535 for Mono16); defaultBlobOptions() scales them for a format.
+  int threshold_dn = 40;         // lit when value >= threshold_dn; 1..65535
+  double background_dn = 8.0;    // subtracted before weighting; 0 <= bg < threshold_dn
+  int halo_px = 1;               // unlit ring added to the centroid window; 0..2
+  double min_area_px = 2.0;      // lit pixels per blob, >= 1
+  double max_area_px = 10000.0;  // >= min_area_px
+  // 0..1. Single spots score > 0.85; two 5 px spots 4 px apart merge into one
+  // blob of 0.59. 0 keeps merged blobs (their centroid is the pair's mean).
+  double min_roundness = 0.0;
+  int max_blobs = 1024;          // >= 1; beyond it the brightest (intensity) are kept
+
+  bool IsValid(std::string* error) const;
+};
+
+// Mono8 defaults (threshold 40 DN, background 8 DN) scaled by 16 for Mono12 and
+// 256 for Mono16, so the same scene gives the same blobs in every format.
+BlobDetectorOptions defaultBlobOptions(PixelFormat format);
+
+class BlobDetector {
+ public:
+  // Throws std::invalid_argument when !options.IsValid().
+  explicit BlobDetector(BlobDetectorOptions options);
+
+  const BlobDetectorOptions& options() const { return options_; }
+
+  // Clears and fills *blobs (raster order of each blob's first lit pixel).
+  // Thresholds are read in `image.format`'s DN. stride_bytes may be negative (a
+  // bottom-up view). An empty view yields no blobs; a null `blobs` or a
+  // |stride_bytes| shorter than a row throws std::invalid_argument.
+  // Internal buffers are reused: after a warm-up frame of similar content it does
+  // not allocate (nor does push_back into a *blobs whose capacity is kept).
+  // Not thread-safe per instance: use one detector per capture/worker thread.
+  void detect(const ImageView& image, std::vector<Blob>* blobs);
+
+ private:
+  struct Run {
+    int x0, x1;  // lit pixels [x0, x1)
+    int y;
+    int parent;  // union-find over runs; a root is its component's first run
+    int next;    // the component's runs as a list from the root, -1 ends it
+    // Valid at roots only: the list's last run and the component's lowest row
+    // (kClosed once measured).
+    int tail;
+    int last_row;
+  };
+  struct Candidate {
+    int root;  // raster order of the first lit pixel
+    Blob blob;
+  };
+
+  template <typename Pixel>
+  void scanRows(const ImageView& image);
+  template <typename Pixel>
+  void closeComponent(const ImageView& image, int root);
+  // Fills *blob from runs_of_blob_; false when the area or roundness filter rejects it.
+  template <typename Pixel>
+  bool measure(const ImageView& image, Blob* blob);
+  int findRoot(int run);
+  void unite(int a, int b);
+  void joinWithPreviousRow(int prev_begin, int cur_begin);
+
+  BlobDetectorOptions options_;
+  std::vector<std::pair<int, int>> row_runs_;  // scratch: one row's runs from the scan
+  std::vector<Run> runs_;
+  std::vector<Run> runs_of_blob_;          // scratch: one component's runs, row order
+  std::vector<Candidate> candidates_;      // measured blobs passing the filters
+  std::vector<std::pair<int, int>> halo_;  // scratch: one row's dilated intervals
+};
+
+}  // namespace mocap

@@ -8,12 +8,12 @@
 
 namespace {
 
-struct Run {
+struct CommandResult {
   int exit_code;
   std::string output;
 };
 
-Run mocap(const std::string& args) {
+CommandResult mocap(const std::string& args) {
   const std::string command = std::string(MOCAP_BINARY_DIR) + "/mocap " + args + " 2>&1";
   FILE* pipe = popen(command.c_str(), "r");
   if (!pipe) return {-1, ""};
@@ -25,7 +25,7 @@ Run mocap(const std::string& args) {
 }
 
 TEST(MocapCli, OneCameraSaysWhyTwoAreNeeded) {
-  const Run r = mocap("demo --cameras 1");
+  const CommandResult r = mocap("demo --cameras 1");
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("at least two cameras"), std::string::npos) << r.output;
 }
@@ -33,17 +33,17 @@ TEST(MocapCli, OneCameraSaysWhyTwoAreNeeded) {
 TEST(MocapCli, BadOptionsGiveAUsageErrorAndNonZeroExit) {
   EXPECT_NE(mocap("demo --fps fast").exit_code, 0);
   EXPECT_NE(mocap("demo --no-such-option").exit_code, 0);
-  const Run scenario = mocap("demo --scenario swim");
+  const CommandResult scenario = mocap("demo --scenario swim");
   EXPECT_NE(scenario.exit_code, 0);
   EXPECT_NE(scenario.output.find("--scenario"), std::string::npos) << scenario.output;
-  const Run outage = mocap("demo --outage 1-2-3");
+  const CommandResult outage = mocap("demo --outage 1-2-3");
   EXPECT_NE(outage.exit_code, 0);
   EXPECT_NE(outage.output.find("CAM:FROM_S:UNTIL_S"), std::string::npos) << outage.output;
   EXPECT_NE(mocap("").exit_code, 0);  // a subcommand is required
 }
 
 TEST(MocapCli, DevicesListsTheSimulatedCameras) {
-  const Run r = mocap("devices --sim-cameras 3");
+  const CommandResult r = mocap("devices --sim-cameras 3");
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("sim:cam0"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("sim:cam2"), std::string::npos) << r.output;
@@ -53,7 +53,7 @@ TEST(MocapCli, DevicesListsTheSimulatedCameras) {
 
 TEST(MocapCli, ShortDemoRunsAndWritesItsFiles) {
   const std::string out = "/tmp/mocap_cli_test_demo";
-  const Run r = mocap("demo --seconds 0.5 --out " + out);
+  const CommandResult r = mocap("demo --seconds 0.5 --out " + out);
   EXPECT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("3D error RMS"), std::string::npos) << r.output;
   FILE* f = std::fopen((out + "/summary.json").c_str(), "r");

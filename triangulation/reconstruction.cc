@@ -1,6 +1,7 @@
 #include "triangulation/reconstruction.h"
 
 #include <algorithm>
+#include <climits>
 #include <cmath>
 #include <functional>
 #include <limits>
@@ -789,6 +790,27 @@ void Reconstructor::reconstruct(std::span<const std::vector<Centroid2D>> centroi
     // on the noise keeps implausible pairs from vetoing good ones as "competitors".
     const double gate = options_.two_view_rms_gate > 0.0 ? options_.two_view_rms_gate * median_rms
                                                          : std::numeric_limits<double>::infinity();
+    // The same two centroids can be paired more than once (an epipolar window
+    // that wraps or a point listed near the epipole as well); a copy must not
+    // count as a rival of itself.
+    pair_keys_.clear();
+    for (const auto& [key, id] : heap_) {
+      const Candidate& c = candidates_[id];
+      if (!c.pending || c.views != 2) continue;
+      int a = -1, b = -1;
+      for (int k = 0; k < n; ++k) {
+        if (c.obs[k] < 0) continue;
+        (a < 0 ? a : b) = c.obs[k];
+      }
+      pair_keys_.push_back({std::min(a, b), std::max(a, b), id});
+    }
+    std::sort(pair_keys_.begin(), pair_keys_.end());
+    for (std::size_t i = 1; i < pair_keys_.size(); ++i) {
+      if (pair_keys_[i][0] == pair_keys_[i - 1][0] && pair_keys_[i][1] == pair_keys_[i - 1][1]) {
+        candidates_[pair_keys_[i][2]].pending = false;
+        ++s->rejected_duplicate;
+      }
+    }
     share_count_.assign(observations_.size(), 0);
     size_t alive = 0;
     for (const auto& [key, id] : heap_) {
@@ -848,9 +870,22 @@ void Reconstructor::reconstruct(std::span<const std::vector<Centroid2D>> centroi
           ++s->accepted_by_prior;
         }
       }
-      // What the prior took no longer competes for the ambiguity test.
+    }
+    // Shared centroids (what the prior took is out of the contest: each round
+    // drops candidates whose centroids are used). Two rules decide who wins one,
+    // applied in rounds until nothing changes (winners take their centroids,
+    // rivals then lose them):
+    //  - fewest conflicts: an accidental pair usually joins two real markers'
+    //    views, so it conflicts with both while each real one conflicts only
+    //    with it; the candidate with strictly the fewest conflicting rivals wins;
+    //  - ratio test: a true pair sits on its epipolar line to within the noise,
+    //    an accidental one anywhere inside the tolerance, so a candidate whose
+    //    every rival has at least ambiguity_ratio times its RMS wins.
+    // A centroid still contested after that is left out, with both candidates.
+    const double noise_floor = std::isfinite(median_rms) ? median_rms : kMinNoisePx;
+    constexpr double kInf = std::numeric_limits<double>::infinity();
+    for (int round = 0; round < 8; ++round) {
       share_count_.assign(observations_.size(), 0);
-      size_t still = 0;
       for (const auto& [key, id] : heap_) {
         Candidate& c = candidates_[id];
         if (!c.pending) continue;
@@ -864,47 +899,69 @@ void Reconstructor::reconstruct(std::span<const std::vector<Centroid2D>> centroi
         }
         for (int k = 0; k < n; ++k)
           if (c.obs[k] >= 0) ++share_count_[c.obs[k]];
-        heap_[still++] = {key, id};
       }
-      heap_.resize(still);
-    }
-    // Ratio test: a shared centroid goes to the candidate that explains it far
-    // better than any rival (a true pair sits on its epipolar line to within the
-    // noise; an accidental one anywhere inside the tolerance).
-    best_rms_.assign(observations_.size(), std::numeric_limits<double>::infinity());
-    second_rms_.assign(observations_.size(), std::numeric_limits<double>::infinity());
-    for (const auto& [key, id] : heap_) {
-      const Candidate& c = candidates_[id];
-      if (!c.pending) continue;
-      for (int k = 0; k < n; ++k) {
-        const int o = c.obs[k];
-        if (o < 0) continue;
-        if (c.rms_px < best_rms_[o]) {
-          second_rms_[o] = best_rms_[o];
-          best_rms_[o] = c.rms_px;
-        } else if (c.rms_px < second_rms_[o]) {
-          second_rms_[o] = c.rms_px;
+      best_rms_.assign(observations_.size(), kInf);
+      second_rms_.assign(observations_.size(), kInf);
+      low_degree_.assign(observations_.size(), INT_MAX);
+      second_degree_.assign(observations_.size(), INT_MAX);
+      degree_.assign(candidates_.size(), 0);
+      for (const auto& [key, id] : heap_) {
+        const Candidate& c = candidates_[id];
+        if (!c.pending) continue;
+        for (int k = 0; k < n; ++k)
+          if (c.obs[k] >= 0) degree_[id] += share_count_[c.obs[k]] - 1;
+      }
+      for (const auto& [key, id] : heap_) {
+        const Candidate& c = candidates_[id];
+        if (!c.pending) continue;
+        for (int k = 0; k < n; ++k) {
+          const int o = c.obs[k];
+          if (o < 0) continue;
+          if (c.rms_px < best_rms_[o]) {
+            second_rms_[o] = best_rms_[o];
+            best_rms_[o] = c.rms_px;
+          } else if (c.rms_px < second_rms_[o]) {
+            second_rms_[o] = c.rms_px;
+          }
+          const int d = degree_[id];
+          if (d < low_degree_[o]) {
+            second_degree_[o] = low_degree_[o];
+            low_degree_[o] = d;
+          } else if (d < second_degree_[o]) {
+            second_degree_[o] = d;
+          }
         }
       }
+      bool contested = false;
+      int accepted = 0;
+      for (const auto& [key, id] : heap_) {
+        Candidate& c = candidates_[id];
+        if (!c.pending) continue;
+        bool wins_all = true, taken = false;
+        for (int k = 0; k < n; ++k) {
+          const int o = c.obs[k];
+          if (o < 0) continue;
+          if (used_[o]) taken = true;
+          if (share_count_[o] <= 1) continue;
+          const bool fewest = degree_[id] == low_degree_[o] && second_degree_[o] > degree_[id];
+          const bool ratio = options_.ambiguity_ratio > 0.0 && c.rms_px <= best_rms_[o] &&
+                             second_rms_[o] >= options_.ambiguity_ratio * std::max(c.rms_px, noise_floor);
+          if (!fewest && !ratio) wins_all = false;
+        }
+        if (taken) continue;  // a winner earlier in this round took a centroid
+        if (!wins_all) {
+          contested = true;
+          continue;
+        }
+        if (acceptCandidate(id, s, markers, &count)) ++accepted;
+      }
+      if (!contested || accepted == 0) break;
     }
-    const double noise_floor = std::isfinite(median_rms) ? median_rms : kMinNoisePx;
     for (const auto& [key, id] : heap_) {
       Candidate& c = candidates_[id];
       if (!c.pending) continue;
-      bool shared = false;
-      for (int k = 0; k < n; ++k) {
-        const int o = c.obs[k];
-        if (o < 0 || share_count_[o] <= 1) continue;
-        const bool wins = options_.ambiguity_ratio > 0.0 && c.rms_px <= best_rms_[o] &&
-                          second_rms_[o] >= options_.ambiguity_ratio * std::max(c.rms_px, noise_floor);
-        if (!wins) shared = true;
-      }
-      if (shared) {
-        c.pending = false;
-        ++s->rejected_ambiguous;
-        continue;
-      }
-      acceptCandidate(id, s, markers, &count);
+      c.pending = false;
+      ++s->rejected_ambiguous;
     }
   } else {
     for (const auto& [key, id] : heap_) {

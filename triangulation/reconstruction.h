@@ -249,6 +249,8 @@ class Reconstructor {
   std::vector<std::pair<double, int>> heap_;
   std::vector<int> share_count_;
   std::vector<double> best_rms_, second_rms_;
+  std::vector<int> degree_, low_degree_, second_degree_;
+  std::vector<std::array<int, 3>> pair_keys_;  // (observation, observation, candidate)
   std::vector<double> scratch_rms_;
   std::vector<Matrix34d> scratch_projections_;
   std::vector<Eigen::Vector2d> scratch_points_;

@@ -79,7 +79,9 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   rig_options.pacing = options.realtime ? sim::Pacing::Realtime : sim::Pacing::Offline;
   rig_options.subject.dense = options.dense;
   rig_options.subject.sta_rms_m = options.sta_mm / 1000.0;
-  rig_options.subject.duration_hint_s = options.seconds;
+  // The soft-tissue model normalises its amplitude over the capture; it needs at
+  // least a second of motion to do so, so short demos use that second.
+  rig_options.subject.duration_hint_s = std::max(1.0, options.seconds);
   rig_options.faults = options.faults;
   auto rig = std::make_shared<sim::SimRig>(rig_options);
 

@@ -128,7 +128,13 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   Reconstructor reconstructor(rig->cameras(), reconstruction_options);
   MarkerPredictor predictor;
   std::vector<Eigen::Vector3d> predicted;
-  Tracker tracker(marker_template, TrackerOptions{});
+  TrackerOptions tracker_options;
+  // The body hides a segment's markers from most cameras for longer than the
+  // tracker's default 50 ms; carrying its pose for 0.3 s lets markers that
+  // reappear be labelled at once (arm: 93.0 % of frames fully labelled against
+  // 87.4 %, still no wrong label; 1 s makes it worse again).
+  tracker_options.max_pose_extrapolation_s = 0.3;
+  Tracker tracker(marker_template, tracker_options);
 
   std::ofstream csv((std::filesystem::path(options.out_dir) / "markers.csv").string());
   if (!csv) throw std::runtime_error(options.out_dir + "/markers.csv: cannot write");
@@ -283,6 +289,9 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   summary.id_switches = label_score.idSwitches();
   summary.label_accuracy = label_score.frameAccuracy();
   summary.marker_label_accuracy = label_score.markerAccuracy();
+  summary.unlabelled_markers = label_score.unlabelledMarkers();
+  summary.mislabelled_markers = label_score.mislabelledMarkers();
+  summary.labelled_ghosts = label_score.labelledGhosts();
   summary.stages = {{"wait for frames (render)", summarise(wait_ms)},
                     {"blob detection", summarise(detect_ms)},
                     {"triangulation", summarise(reconstruct_ms)},
@@ -311,6 +320,9 @@ void writeSummaryJson(const std::string& path, const DemoSummary& s) {
   j["id_switches"] = s.id_switches;
   j["label_accuracy"] = s.label_accuracy;
   j["marker_label_accuracy"] = s.marker_label_accuracy;
+  j["unlabelled_markers"] = s.unlabelled_markers;
+  j["mislabelled_markers"] = s.mislabelled_markers;
+  j["labelled_ghosts"] = s.labelled_ghosts;
   for (const StageTiming& st : s.stages)
     j["stages_ms"][st.stage] = {{"mean", st.ms.mean}, {"p50", st.ms.p50}, {"p99", st.ms.p99}, {"max", st.ms.max}};
   std::ofstream f(path);

@@ -48,6 +48,7 @@ struct DemoSummary {
   std::uint64_t id_switches = 0;
   double label_accuracy = 0;         // frames with every marker correctly labelled
   double marker_label_accuracy = 0;  // markers correctly labelled
+  std::uint64_t unlabelled_markers = 0, mislabelled_markers = 0, labelled_ghosts = 0;
   std::vector<StageTiming> stages;
   // Per processed frame set: (trigger sequence, every marker correctly labelled).
   std::vector<std::pair<std::uint64_t, bool>> label_timeline;

@@ -76,7 +76,10 @@ bool LabelScore::addFrame(std::span<const int> truth_index, std::span<const int>
   for (std::size_t i = 0; i < truth_index.size(); ++i) {
     const int truth = truth_index[i];
     if (truth < 0) {
-      if (label[i] >= 0) all_correct = false;  // a ghost wearing a marker's name
+      if (label[i] >= 0) {  // a ghost wearing a marker's name
+        all_correct = false;
+        ++labelled_ghosts_;
+      }
       continue;
     }
     ++markers_;
@@ -84,6 +87,7 @@ bool LabelScore::addFrame(std::span<const int> truth_index, std::span<const int>
       ++correct_markers_;
     } else {
       all_correct = false;
+      ++(label[i] < 0 ? unlabelled_ : mislabelled_);
     }
     auto [it, inserted] = track_truth_.try_emplace(track[i], truth);
     if (!inserted && it->second != truth) {

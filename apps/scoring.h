@@ -60,12 +60,15 @@ class LabelScore {
   double frameAccuracy() const { return frames_ ? double(correct_frames_) / double(frames_) : 1.0; }
   double markerAccuracy() const { return markers_ ? double(correct_markers_) / double(markers_) : 1.0; }
   std::uint64_t idSwitches() const { return id_switches_; }
+  std::uint64_t unlabelledMarkers() const { return unlabelled_; }   // true markers with no label
+  std::uint64_t mislabelledMarkers() const { return mislabelled_; } // true markers with a wrong label
+  std::uint64_t labelledGhosts() const { return labelled_ghosts_; }
   std::uint64_t frames() const { return frames_; }
 
  private:
   std::unordered_map<int, int> track_truth_;
   std::uint64_t frames_ = 0, correct_frames_ = 0, markers_ = 0, correct_markers_ = 0,
-                id_switches_ = 0;
+                id_switches_ = 0, unlabelled_ = 0, mislabelled_ = 0, labelled_ghosts_ = 0;
 };
 
 }  // namespace mocap::apps

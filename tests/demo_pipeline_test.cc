@@ -23,7 +23,7 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   EXPECT_EQ(s.frames, 1200u);
   EXPECT_EQ(s.frames_dropped, 0u);
   EXPECT_EQ(s.partial_sets, 0u);
-  // Issue targets met: 3D RMS <= 0.5 mm with true calibration (measured 0.487),
+  // Issue targets met: 3D RMS <= 0.5 mm with true calibration (measured 0.486),
   // ghosts < 0.5 % of output (measured 0.39 %).
   EXPECT_LE(s.reconstruction_mm.rms, 0.5);
   EXPECT_LE(s.reconstruction_mm.p99, 2.0);
@@ -31,12 +31,13 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   EXPECT_LT(s.reprojection_rms_px, 0.1);
   EXPECT_GT(s.markers_per_frame, 8.0);
   // Below the issue's targets (>= 99 % of markers resolvably seen by >= 2
-  // cameras reconstructed, >= 99 % of frames fully labelled): measured 92.9 %
-  // and 88.3 % (98.4 % of markers labelled). These floors guard against
+  // cameras reconstructed, >= 99 % of frames fully labelled): measured 93.1 %
+  // and 93.0 % (99.1 % of markers labelled). These floors guard against
   // regressions while the two-view matching is improved; see README.
-  EXPECT_GE(s.completeness, 0.91);
-  EXPECT_GE(s.label_accuracy, 0.85);
-  EXPECT_GE(s.marker_label_accuracy, 0.97);
+  EXPECT_GE(s.completeness, 0.92);
+  EXPECT_GE(s.label_accuracy, 0.91);
+  EXPECT_GE(s.marker_label_accuracy, 0.985);
+  EXPECT_EQ(s.mislabelled_markers, 0u);  // missing labels, never wrong ones
   EXPECT_LE(s.id_switches, 2u);
 
   // The files a user gets.

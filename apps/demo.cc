@@ -31,7 +31,6 @@ double msSince(Clock::time_point start) {
 // One camera's next frame, held until its frame set is processed.
 struct Head {
   drivers::FrameBuffer* buffer = nullptr;
-  bool absent = false;  // gave up waiting this round (disconnected or silent)
 };
 
 }  // namespace
@@ -156,7 +155,7 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   std::vector<TrackedMarker> tracked;
   std::vector<Eigen::Vector3d> points;
   std::vector<double> residuals;
-  std::vector<int> seen_by, label_truth, track_ids;
+  std::vector<int> seen_by, track_ids;
   std::vector<char> delivered(n, 0);
   std::vector<double> detect_ms, reconstruct_ms, track_ms, wait_ms;
   ReconstructionScore reconstruction_score;
@@ -172,16 +171,13 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     const auto wait_start = Clock::now();
     for (std::size_t c = 0; c < n; ++c) {
       Head& h = heads[c];
-      h.absent = false;
       if (h.buffer) continue;
       const auto deadline = Clock::now() + frame_wait;
       while (!h.buffer) {
         h.buffer = cameras[c]->waitFrame(std::chrono::milliseconds(5));
         if (h.buffer) break;
-        if (!cameras[c]->connected() || Clock::now() >= deadline) {
-          h.absent = true;
-          break;
-        }
+        // A disconnected or silent camera is left out of this set, not waited for.
+        if (!cameras[c]->connected() || Clock::now() >= deadline) break;
       }
     }
     wait_ms.push_back(msSince(wait_start));
@@ -204,8 +200,9 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
       Head& h = heads[c];
       if (!h.buffer || h.buffer->metadata().trigger_sequence != k) continue;
       ++in_set;
-      delivered[c] = 1;
+      // An incomplete frame is released unread: its camera saw nothing we can use.
       if (h.buffer->metadata().status == drivers::FrameStatus::Success) {
+        delivered[c] = 1;
         detectors[c].detect(h.buffer->image(), &blobs[c]);
         for (const Blob& b : blobs[c])
           centroids[c].push_back(Centroid2D{Eigen::Vector2d(b.x, b.y), 2.0 * std::sqrt(b.area_px / M_PI)});
@@ -236,8 +233,8 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     track_ms.push_back(msSince(track_start));
     marker_count += markers.size();
 
-    // Scoring against the truth of this trigger, counting only the cameras that
-    // delivered it.
+      // Scoring against the truth of this trigger, counting only the cameras that
+    // delivered a usable frame of it.
     const sim::RigTruth truth = rig->truth(t);
     seen_by.assign(truth.subject.markers_in_world.size(), 0);
     for (std::size_t c = 0; c < n; ++c) {
@@ -247,7 +244,6 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     }
     const std::vector<int> match =
         reconstruction_score.addFrame(truth.subject.markers_in_world, seen_by, points, residuals);
-    label_truth.assign(points.size(), -1);
     track_ids.assign(points.size(), -1);
     std::vector<int> labels(points.size(), -1);
     for (const TrackedMarker& tm : tracked) {

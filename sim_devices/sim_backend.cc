@@ -195,7 +195,6 @@ class SimCamera final : public drivers::Camera {
         rig_->options().seed * 7919u + static_cast<std::uint64_t>(index_));
     config_ = config;
     spots_.reserve(256);
-    visible_.reserve(256);
     return true;
   }
 
@@ -311,7 +310,7 @@ class SimCamera final : public drivers::Camera {
     const CameraModel& camera = rig_->cameras()[static_cast<std::size_t>(index_)];
     const SubjectFrame scene = rig_->subject().sample(t);
     projectMarkers(camera, scene.markers_in_world, rig_->options().subject.marker_diameter_m / 2,
-                   scene.occluders, &spots_, &visible_);
+                   scene.occluders, &spots_, nullptr);
     for (const Spot& s : rig_->reflections(index_)) spots_.push_back(s);
     const Eigen::Vector2d roi_offset(config_.roi.x, config_.roi.y);
     for (Spot& s : spots_) s.centre_px -= roi_offset;
@@ -323,7 +322,6 @@ class SimCamera final : public drivers::Camera {
   drivers::CameraConfiguration config_;
   std::unique_ptr<FrameRenderer> renderer_;
   std::vector<Spot> spots_;
-  std::vector<ProjectedMarker> visible_;
   std::thread thread_;
   std::atomic<bool> running_{false};
   std::atomic<std::uint64_t> pending_triggers_{0};

@@ -1,6 +1,9 @@
 #include "acquisition/blob_detector.h"
 
+#include "acquisition/spot_fit.h"
+
 #include <algorithm>
+#include <array>
 #include <bit>
 #include <climits>
 #include <cmath>
@@ -218,6 +221,49 @@ inline void addSpan(const std::uint8_t* row, [[maybe_unused]] int width, int a, 
     s->peak = std::max(s->peak, tv);
   }
 }
+
+// Marks (1) the unlit pixels next to the component's own lit pixels (2): with
+// 8-connectivity a lit neighbour would have been part of the component.
+void markHaloPixels(std::vector<std::uint8_t>& mask, int ww, int wh) {
+  for (int y = 0; y < wh; ++y) {
+    for (int x = 0; x < ww; ++x) {
+      if (mask[static_cast<std::size_t>(y * ww + x)] != 2) continue;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int nx = x + dx, ny = y + dy;
+          if (nx < 0 || ny < 0 || nx >= ww || ny >= wh) continue;
+          std::uint8_t& m = mask[static_cast<std::size_t>(ny * ww + nx)];
+          if (m == 0) m = 1;
+        }
+    }
+  }
+}
+
+// sqrt(lambda_min / lambda_max) of the intensity-weighted second moments over the
+// marked pixels: ~1 for one blurred spot whatever its pixel outline, ~0.6 for two
+// 2.5 px spots whose skirts touch.
+double intensityRoundnessOf(const std::vector<float>& value, const std::vector<std::uint8_t>& mask, int ww,
+                            int wh) {
+  double sw = 0, sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0;
+  for (int y = 0; y < wh; ++y)
+    for (int x = 0; x < ww; ++x) {
+      const std::size_t at = static_cast<std::size_t>(y * ww + x);
+      if (!mask[at]) continue;
+      const double w = std::max(0.0f, value[at]);
+      sw += w;
+      sx += w * x;
+      sy += w * y;
+      sxx += w * x * x;
+      syy += w * y * y;
+      sxy += w * x * y;
+    }
+  if (!(sw > 0)) return 1.0;
+  const double mx = sx / sw, my = sy / sw;
+  const double cxx = sxx / sw - mx * mx, cyy = syy / sw - my * my, cxy = sxy / sw - mx * my;
+  const double half_diff = 0.5 * (cxx - cyy);
+  const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
+  return mean + spread > 0 ? std::sqrt(std::max(0.0, mean - spread) / (mean + spread)) : 1.0;
+}
 }  // namespace
 
 bool BlobDetectorOptions::IsValid(std::string* error) const {
@@ -238,6 +284,10 @@ bool BlobDetectorOptions::IsValid(std::string* error) const {
   if (!(min_roundness >= 0.0 && min_roundness <= 1.0))
     return fail("min_roundness must be in [0, 1], got " + std::to_string(min_roundness));
   if (max_blobs < 1) return fail("max_blobs must be >= 1, got " + std::to_string(max_blobs));
+  if (!(min_intensity_roundness >= 0.0 && min_intensity_roundness <= 1.0))
+    return fail("min_intensity_roundness must be in [0, 1], got " + std::to_string(min_intensity_roundness));
+  if (!(split_min_dip > 0.0 && split_min_dip < 1.0))
+    return fail("split_min_dip must be in (0, 1), got " + std::to_string(split_min_dip));
   return true;
 }
 
@@ -274,7 +324,9 @@ void BlobDetector::detect(const ImageView& image, std::vector<Blob>* blobs) {
     scanRows<std::uint16_t>(image);
 
   // Components close bottom row first; report them by their first lit pixel.
-  const auto by_root = [](const Candidate& a, const Candidate& b) { return a.root < b.root; };
+  const auto by_root = [](const Candidate& a, const Candidate& b) {
+    return a.root < b.root || (a.root == b.root && a.part < b.part);
+  };
   if (static_cast<int>(candidates_.size()) > options_.max_blobs) {
     const auto brighter = [](const Candidate& a, const Candidate& b) {
       return a.blob.intensity > b.blob.intensity;
@@ -365,8 +417,272 @@ void BlobDetector::closeComponent(const ImageView& image, int root) {
   };
   if (!std::is_sorted(runs_of_blob_.begin(), runs_of_blob_.end(), row_order))
     std::sort(runs_of_blob_.begin(), runs_of_blob_.end(), row_order);
-  Candidate candidate{root, Blob{}};
+  shape_roundness_ = 1.0;
+  if (splitMerged<Pixel>(image, root)) return;
+  Candidate candidate{root, 0, Blob{}};
+  if (shape_roundness_ < options_.min_intensity_roundness) return;
+  candidate.blob.intensity_roundness = shape_roundness_;
   if (measure<Pixel>(image, &candidate.blob)) candidates_.push_back(candidate);
+}
+
+template <typename Pixel>
+bool BlobDetector::splitMerged(const ImageView& image, int root) {
+  constexpr int kMinArea = 4;        // two spots of two lit pixels
+  constexpr int kMaxWindow = 4096;   // px; larger components are not searched
+  constexpr double kMinSeparation = 2.0;
+  constexpr double kRoundOutline = 0.85;
+  const Run* runs = runs_of_blob_.data();
+  const int count = static_cast<int>(runs_of_blob_.size());
+  int area = 0, xmin = INT_MAX, xmax = INT_MIN;
+  double sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0;
+  for (int k = 0; k < count; ++k) {
+    const double a = runs[k].x0 - runs[0].x0, c = runs[k].x1 - runs[k].x0, yy = runs[k].y - runs[0].y;
+    const double run_sx = c * a + c * (c - 1) / 2;
+    area += runs[k].x1 - runs[k].x0;
+    sx += run_sx;
+    sxx += c * a * a + a * c * (c - 1) + (c - 1) * c * (2 * c - 1) / 6;
+    sy += c * yy;
+    syy += c * yy * yy;
+    sxy += yy * run_sx;
+    xmin = std::min(xmin, runs[k].x0);
+    xmax = std::max(xmax, runs[k].x1 - 1);
+  }
+  if (area < kMinArea) return false;
+  // A component whose lit outline is round is one spot (two spots that touch make
+  // an elongated outline): skip the window analysis, which is most of the cost of
+  // a large spot. Its intensity roundness is then taken as the outline's.
+  {
+    const double inv = 1.0 / area, mx = sx * inv, my = sy * inv;
+    const double cxx = sxx * inv - mx * mx + 1.0 / 12, cyy = syy * inv - my * my + 1.0 / 12;
+    const double cxy = sxy * inv - mx * my, half_diff = 0.5 * (cxx - cyy);
+    const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
+    const double outline = std::sqrt(std::max(0.0, mean - spread) / (mean + spread));
+    if (outline >= kRoundOutline) {
+      shape_roundness_ = outline;
+      return false;
+    }
+  }
+  const int ymin = runs[0].y, ymax = runs[count - 1].y;
+  const int wx0 = std::max(0, xmin - 1), wx1 = std::min(image.width - 1, xmax + 1);
+  const int wy0 = std::max(0, ymin - 1), wy1 = std::min(image.height - 1, ymax + 1);
+  const int ww = wx1 - wx0 + 1, wh = wy1 - wy0 + 1;
+  if (ww * wh > kMaxWindow) return false;
+  const std::size_t size = static_cast<std::size_t>(ww * wh);
+  window_.resize(size);
+  window_mask_.assign(size, 0);
+  const float background = static_cast<float>(options_.background_dn);
+  for (int y = wy0; y <= wy1; ++y) {
+    const std::uint8_t* row = image.row8(y);
+    float* out = &window_[static_cast<std::size_t>((y - wy0) * ww)];
+    for (int x = wx0; x <= wx1; ++x) out[x - wx0] = static_cast<float>(loadPixel<Pixel>(row, x)) - background;
+  }
+  for (int k = 0; k < count; ++k)
+    for (int x = runs[k].x0; x < runs[k].x1; ++x)
+      window_mask_[static_cast<std::size_t>((runs[k].y - wy0) * ww + x - wx0)] = 2;
+  markHaloPixels(window_mask_, ww, wh);
+  shape_roundness_ = intensityRoundnessOf(window_, window_mask_, ww, wh);
+
+  if (!options_.split_merged) return false;
+  // Peaks are looked for in a binomial-smoothed copy ([1 2 1] / 4 along each axis):
+  // shot noise on the flat top of a large spot makes local maxima of its own. The
+  // valley between two peaks is measured in the image itself, where touching
+  // spots keep their full dip.
+  smooth_.resize(size);
+  for (int y = 0; y < wh; ++y) {
+    for (int x = 0; x < ww; ++x) {
+      float sum = 0, weight = 0;
+      for (int dy = -1; dy <= 1; ++dy) {
+        const int ny = y + dy;
+        if (ny < 0 || ny >= wh) continue;
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int nx = x + dx;
+          if (nx < 0 || nx >= ww) continue;
+          const float k = static_cast<float>((2 - std::abs(dx)) * (2 - std::abs(dy)));
+          sum += k * window_[static_cast<std::size_t>(ny * ww + nx)];
+          weight += k;
+        }
+      }
+      smooth_[static_cast<std::size_t>(y * ww + x)] = sum / weight;
+    }
+  }
+  // Peaks: own lit pixels no lower than any neighbour, ties to the earliest.
+  peaks_.clear();
+  for (int y = 0; y < wh; ++y) {
+    for (int x = 0; x < ww; ++x) {
+      const int at = y * ww + x;
+      if (window_mask_[static_cast<std::size_t>(at)] != 2) continue;
+      const float v = smooth_[static_cast<std::size_t>(at)];
+      bool peak = true;
+      for (int dy = -1; dy <= 1 && peak; ++dy) {
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int nx = x + dx, ny = y + dy;
+          if ((dx == 0 && dy == 0) || nx < 0 || ny < 0 || nx >= ww || ny >= wh) continue;
+          const float u = smooth_[static_cast<std::size_t>(ny * ww + nx)];
+          const bool earlier = dy < 0 || (dy == 0 && dx < 0);
+          if (earlier ? u >= v : u > v) {
+            peak = false;
+            break;
+          }
+        }
+      }
+      if (peak) peaks_.push_back({x, y, v});
+    }
+  }
+  if (peaks_.size() < 2) return false;
+  // Brightest first; equal values in raster order (std::sort: stable_sort allocates).
+  std::sort(peaks_.begin(), peaks_.end(), [](const Peak& a, const Peak& b) {
+    return a.value > b.value || (a.value == b.value && (a.y < b.y || (a.y == b.y && a.x < b.x)));
+  });
+
+  // Bilinear sample of the window (inside it by construction).
+  const auto sample = [&](double x, double y) {
+    const int x0 = std::min(ww - 2, static_cast<int>(std::floor(x)));
+    const int y0 = std::min(wh - 2, static_cast<int>(std::floor(y)));
+    const double fx = x - x0, fy = y - y0;
+    const float* p = &window_[static_cast<std::size_t>(y0 * ww + x0)];
+    return (1 - fy) * ((1 - fx) * p[0] + fx * p[1]) + fy * ((1 - fx) * p[ww] + fx * p[ww + 1]);
+  };
+  distinct_.clear();
+  for (const Peak& p : peaks_) {
+    bool separate = true;
+    for (const Peak& q : distinct_) {
+      const double dx = p.x - q.x, dy = p.y - q.y, d = std::hypot(dx, dy);
+      if (d < kMinSeparation) {
+        separate = false;
+        break;
+      }
+      // The lowest point of the segment between them, sampled every half pixel;
+      // the peaks' own heights are taken from the image too.
+      const int steps = static_cast<int>(std::ceil(2 * d));
+      const double lower = std::min(window_[static_cast<std::size_t>(p.y * ww + p.x)],
+                                    window_[static_cast<std::size_t>(q.y * ww + q.x)]);
+      double valley = lower;
+      for (int s = 1; s < steps; ++s) {
+        const double t = static_cast<double>(s) / steps;
+        valley = std::min(valley, sample(q.x + t * dx, q.y + t * dy));
+      }
+      if (valley > (1.0 - options_.split_min_dip) * lower) {
+        separate = false;
+        break;
+      }
+    }
+    if (separate) distinct_.push_back(p);
+  }
+  const int spots = static_cast<int>(distinct_.size());
+  if (spots < 2 || spots > kMaxFitSpots) return false;
+
+  // Fit over the own pixels and their 1 px halo (unlit pixels next to them),
+  // leaving out saturated pixels: a clipped top would flatten the model.
+  const int full_scale = maxValue(image.format);
+  const float saturated_above = static_cast<float>(full_scale) - background - 0.5f;
+  fit_use_.assign(size, 0);
+  for (std::size_t at = 0; at < size; ++at)
+    fit_use_[at] = window_mask_[at] != 0 && window_[at] < saturated_above;
+
+  std::array<GaussianSpot, kMaxFitSpots> fitted;
+  const double threshold_above = options_.threshold_dn - options_.background_dn;
+  for (int i = 0; i < spots; ++i) {
+    const Peak& p = distinct_[static_cast<std::size_t>(i)];
+    // Start at the 3x3 intensity centroid of the peak, with the sigma at which the
+    // component's share of lit pixels sits above the threshold.
+    // A saturated peak is the first pixel of a clipped plateau: start from the
+    // middle of the plateau pixels around it instead (radius 3).
+    const bool clipped = window_[static_cast<std::size_t>(p.y * ww + p.x)] >= saturated_above;
+    const int reach = clipped ? 3 : 1;
+    double sw = 0, swx = 0, swy = 0;
+    for (int dy = -reach; dy <= reach; ++dy)
+      for (int dx = -reach; dx <= reach; ++dx) {
+        const int nx = p.x + dx, ny = p.y + dy;
+        if (nx < 0 || ny < 0 || nx >= ww || ny >= wh) continue;
+        const float v = window_[static_cast<std::size_t>(ny * ww + nx)];
+        if (clipped && v < saturated_above) continue;
+        const double w = clipped ? 1.0 : std::max(0.0f, v);
+        sw += w;
+        swx += w * dx;
+        swy += w * dy;
+      }
+    if (!(sw > 0)) sw = 1;
+    const double amplitude = std::max<double>(p.value, threshold_above + 1);
+    const double share = static_cast<double>(area) / spots;
+    const double log_ratio = std::max(0.2, std::log(amplitude / threshold_above));
+    fitted[static_cast<std::size_t>(i)] = {p.x + swx / sw, p.y + swy / sw, amplitude,
+                                           std::clamp(std::sqrt(share / (2 * M_PI * log_ratio)), 0.4, 5.0)};
+  }
+  const std::span<GaussianSpot> fit(fitted.data(), static_cast<std::size_t>(spots));
+  std::array<GaussianSpot, kMaxFitSpots> start = fitted;
+  if (!fitGaussianSpots(SpotWindow{window_.data(), fit_use_.data(), ww, wh}, fit)) return false;
+  for (int i = 0; i < spots; ++i)  // a spot that wandered off its peak fits something else
+    if (std::hypot(fit[i].x - start[i].x, fit[i].y - start[i].y) > 1.5) return false;
+
+  // Each window pixel goes to the spot whose model is brightest there; the
+  // window's signal is shared in proportion to the models.
+  struct Part {
+    double n = 0, sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0, intensity = 0;
+    int xmin = INT_MAX, xmax = INT_MIN, ymin = INT_MAX, ymax = INT_MIN;
+    float peak = -1e30f;
+  };
+  std::array<Part, kMaxFitSpots> parts{};
+  std::array<double, kMaxFitSpots> g{};
+  for (int y = 0; y < wh; ++y) {
+    for (int x = 0; x < ww; ++x) {
+      const std::size_t at = static_cast<std::size_t>(y * ww + x);
+      if (window_mask_[at] == 0) continue;
+      double total = 0;
+      int best = 0;
+      for (int i = 0; i < spots; ++i) {
+        const double dx = x - fit[i].x, dy = y - fit[i].y;
+        g[i] = fit[i].amplitude * std::exp(-0.5 * (dx * dx + dy * dy) / (fit[i].sigma * fit[i].sigma));
+        total += g[i];
+        if (g[i] > g[best]) best = i;
+      }
+      const double v = std::max(0.0f, window_[at]);
+      if (total > 0)
+        for (int i = 0; i < spots; ++i) parts[i].intensity += v * g[i] / total;
+      if (window_mask_[at] != 2) continue;
+      Part& part = parts[best];
+      part.n += 1;
+      part.sx += x;
+      part.sy += y;
+      part.sxx += double(x) * x;
+      part.syy += double(y) * y;
+      part.sxy += double(x) * y;
+      part.xmin = std::min(part.xmin, x);
+      part.xmax = std::max(part.xmax, x);
+      part.ymin = std::min(part.ymin, y);
+      part.ymax = std::max(part.ymax, y);
+      part.peak = std::max(part.peak, window_[at]);
+    }
+  }
+  const int h = options_.halo_px;
+  for (int i = 0; i < spots; ++i) {
+    const Part& part = parts[i];
+    if (part.n < options_.min_area_px || part.n > options_.max_area_px) continue;
+    const double mx = part.sx / part.n, my = part.sy / part.n;
+    const double cxx = part.sxx / part.n - mx * mx + 1.0 / 12, cyy = part.syy / part.n - my * my + 1.0 / 12;
+    const double cxy = part.sxy / part.n - mx * my;
+    const double half_diff = 0.5 * (cxx - cyy);
+    const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
+    const double roundness = std::sqrt(std::max(0.0, mean - spread) / (mean + spread));
+    if (roundness < options_.min_roundness) continue;
+    Blob b;
+    b.x = wx0 + fit[i].x;
+    b.y = wy0 + fit[i].y;
+    b.area_px = part.n;
+    b.intensity = part.intensity;
+    b.peak = part.peak + background;
+    b.roundness = roundness;
+    b.bbox_x = wx0 + part.xmin;
+    b.bbox_y = wy0 + part.ymin;
+    b.bbox_w = part.xmax - part.xmin + 1;
+    b.bbox_h = part.ymax - part.ymin + 1;
+    b.saturated = b.peak >= full_scale;
+    b.touches_border = b.bbox_x - h < 0 || b.bbox_y - h < 0 || b.bbox_x + b.bbox_w - 1 + h >= image.width ||
+                       b.bbox_y + b.bbox_h - 1 + h >= image.height;
+    b.merged_spots = spots;
+    b.intensity_roundness = 1.0;  // each part is a fitted circular spot
+    candidates_.push_back({root, i, b});
+  }
+  return true;  // split, even if the filters took every part
 }
 
 template <typename Pixel>

@@ -23,9 +23,20 @@
 // background * count over the pixels with v > background), so the result does
 // not depend on the order of the pixels, nor on the format up to scale.
 //
-// Limits. Two overlapping spots form ONE component (lit pixels connect them); its
-// centroid is their intensity-weighted mean and its roundness is low (two 5 px
-// spots 4 px apart: ~0.6), so min_roundness can reject it. A blob whose centroid
+// Merged spots. Two spots a pixel or two apart form ONE component (lit pixels
+// connect them). When split_merged is on, each component of 4 or more lit pixels
+// whose lit outline is elongated (pixel roundness < 0.85; one spot's outline is
+// rounder unless it is only 2-3 px wide) is searched for intensity peaks (a pixel no lower than its 8 neighbours, ties
+// to the first in raster order); two peaks are distinct spots when they are at
+// least 2 px apart and the intensity along the segment between them dips below
+// (1 - split_min_dip) times the lower one. A component with 2..4 distinct spots
+// is fitted as that many Gaussians over its lit pixels and a 1 px halo, saturated
+// pixels left out (spot_fit.h), and each spot is reported as a blob of its own
+// (Blob::merged_spots). If the fit fails the component is reported whole.
+//
+// Limits. Spots that overlap so much that no valley separates them (two 5 px
+// spots 4 px apart) stay ONE blob: its centroid is their intensity-weighted mean
+// and its roundness is low (~0.6), so min_roundness can reject it. A blob whose centroid
 // window (lit pixels + halo) is cut by the image border is kept but flagged
 // touches_border (with halo_px = 1: a lit pixel on the border): the missing part
 // biases its centroid. Pixels at the format's maximum set `saturated`; a
@@ -55,6 +66,16 @@ struct BlobDetectorOptions {
   // blob of 0.59. 0 keeps merged blobs (their centroid is the pair's mean).
   double min_roundness = 0.0;
   int max_blobs = 1024;          // >= 1; beyond it the brightest (intensity) are kept
+  // 0..1. Rejects a component of 4 or more lit pixels whose intensity-weighted
+  // second moments (lit pixels and a 1 px halo) are elongated: sqrt(lambda_min /
+  // lambda_max) below this. Unlike `roundness`, which the pixel outline of a 2-3 px
+  // spot makes coarse (a 2x3 block is 0.67), one blurred spot scores > 0.85
+  // wherever it sits, while two spots merged too closely to be split score ~0.6.
+  // Applied after splitting; 0 keeps everything.
+  double min_intensity_roundness = 0.0;
+  // Separate merged spots (see above); split_min_dip in (0, 1).
+  bool split_merged = true;
+  double split_min_dip = 0.25;
 
   bool IsValid(std::string* error) const;
 };
@@ -92,7 +113,12 @@ class BlobDetector {
   };
   struct Candidate {
     int root;  // raster order of the first lit pixel
+    int part;  // 0, or the spot's index within a split component
     Blob blob;
+  };
+  struct Peak {
+    int x, y;  // window coordinates
+    float value;
   };
 
   template <typename Pixel>
@@ -102,6 +128,10 @@ class BlobDetector {
   // Fills *blob from runs_of_blob_; false when the area or roundness filter rejects it.
   template <typename Pixel>
   bool measure(const ImageView& image, Blob* blob);
+  // Separates a component of several spots (runs_of_blob_) into candidates;
+  // false when it is one spot or the fit fails.
+  template <typename Pixel>
+  bool splitMerged(const ImageView& image, int root);
   int findRoot(int run);
   void unite(int a, int b);
   void joinWithPreviousRow(int prev_begin, int cur_begin);
@@ -112,6 +142,12 @@ class BlobDetector {
   std::vector<Run> runs_of_blob_;          // scratch: one component's runs, row order
   std::vector<Candidate> candidates_;      // measured blobs passing the filters
   std::vector<std::pair<int, int>> halo_;  // scratch: one row's dilated intervals
+  // Scratch for splitMerged: the component's window, background subtracted, and
+  // which pixels are its own lit ones (2), its halo (1) or neither (0).
+  std::vector<float> window_, smooth_;
+  std::vector<std::uint8_t> window_mask_, fit_use_;
+  std::vector<Peak> peaks_, distinct_;
+  double shape_roundness_ = 1.0;  // intensity roundness of the component being closed
 };
 
 }  // namespace mocap

@@ -713,6 +713,7 @@ TEST(BlobDetectorDetect, MatchesFloodFillReferenceOnRandomFrames) {
     options.min_area_px = 1;
     options.max_area_px = 1e9;
     options.halo_px = trial % 3;
+    options.split_merged = false;  // the reference is plain connected components
     const auto expected = referenceBlobs(values, w, h, options);
     const int scale = format == PixelFormat::Mono8 ? 1 : 256;
     BlobDetectorOptions scaled = options;
@@ -733,6 +734,137 @@ TEST(BlobDetectorDetect, MatchesFloodFillReferenceOnRandomFrames) {
       EXPECT_NEAR(blobs[i].intensity, expected[i].intensity * scale, 1e-6 * scale) << trial;
     }
   }
+}
+
+// ---------------------------------------------------------------------------
+// Merged spots
+
+// Two spots of diameter d whose edges are `gap` px apart, at random sub-pixel
+// positions and directions: how often they come out as two blobs, and the
+// centre error of those.
+struct PairStats {
+  int split = 0, trials = 0;
+  double rms = 0, max = 0;
+};
+PairStats pairError(double d, double gap, int trials, bool noisy, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> frac(0.0, 1.0);
+  BlobDetector detector(defaultBlobOptions(PixelFormat::Mono8));
+  std::vector<Blob> blobs;
+  PairStats s;
+  double sum_sq = 0;
+  int centres = 0;
+  for (int t = 0; t < trials; ++t) {
+    const double angle = 2 * M_PI * frac(rng), sep = d + gap;
+    const double ax = 20 + frac(rng), ay = 20 + frac(rng);
+    const double bx = ax + sep * std::cos(angle), by = ay + sep * std::sin(angle);
+    Canvas canvas(44, 44);
+    canvas.addDisk(ax, ay, d, 192.0);
+    canvas.addDisk(bx, by, d, 192.0);
+    const Frame frame = makeFrame(canvas.quantise(8.0, 255, noisy ? &rng : nullptr), 44, 44, PixelFormat::Mono8);
+    detector.detect(frame.view, &blobs);
+    ++s.trials;
+    if (blobs.size() != 2) continue;
+    ++s.split;
+    for (const Blob& b : blobs) {
+      const double ea = std::hypot(b.x - ax, b.y - ay), eb = std::hypot(b.x - bx, b.y - by);
+      const double e = std::min(ea, eb);
+      sum_sq += e * e;
+      s.max = std::max(s.max, e);
+      ++centres;
+    }
+  }
+  if (centres) s.rms = std::sqrt(sum_sq / centres);
+  return s;
+}
+
+TEST(BlobDetectorSplit, TouchingSpotsAreSeparatedAndCentred) {
+  // The simulated rig's spots: 2.5-3.5 px, edges 1-2 px apart merge at threshold.
+  for (double d : {2.5, 3.5}) {
+    for (double gap : {1.0, 1.5, 2.0}) {
+      const PairStats exact = pairError(d, gap, 200, false, 4000);
+      const PairStats noisy = pairError(d, gap, 200, true, 4100);
+      std::printf("[ figures  ] two D=%.1f px spots, gap %.1f px: split %d/%d, rms %.3f px (max %.3f); "
+                  "noisy split %d/%d, rms %.3f px\n",
+                  d, gap, exact.split, exact.trials, exact.rms, exact.max, noisy.split, noisy.trials, noisy.rms);
+      EXPECT_EQ(exact.split, exact.trials) << d << " " << gap;
+      // At a 2 px gap the spots are mostly separate components, and each halo
+      // takes in a little of the other's skirt (measured 0.07 px at D = 2.5).
+      EXPECT_LE(exact.rms, 0.08) << d << " " << gap;
+      EXPECT_GE(noisy.split, noisy.trials * 98 / 100) << d << " " << gap;
+      EXPECT_LE(noisy.rms, 0.10) << d << " " << gap;
+    }
+  }
+}
+
+TEST(BlobDetectorSplit, SplitPartsCarryTheirShareAndTheCount) {
+  Canvas canvas(40, 30);
+  canvas.addDisk(15.2, 14.7, 3.0, 192.0);
+  canvas.addDisk(19.0, 15.1, 3.0, 96.0);  // 0.8 px gap, half as bright
+  const Frame frame = makeFrame(canvas.quantise(8.0, 255), 40, 30, PixelFormat::Mono8);
+  BlobDetectorOptions options = defaultBlobOptions(PixelFormat::Mono8);
+  const auto blobs = detectAll(frame.view, options);
+  ASSERT_EQ(blobs.size(), 2u);
+  EXPECT_EQ(blobs[0].merged_spots, 2);
+  EXPECT_EQ(blobs[1].merged_spots, 2);
+  const Blob& bright = blobs[0].intensity > blobs[1].intensity ? blobs[0] : blobs[1];
+  const Blob& dim = &bright == &blobs[0] ? blobs[1] : blobs[0];
+  EXPECT_NEAR(bright.x, 15.2, 0.08);
+  EXPECT_NEAR(bright.y, 14.7, 0.08);
+  EXPECT_NEAR(dim.x, 19.0, 0.12);
+  EXPECT_NEAR(dim.y, 15.1, 0.12);
+  EXPECT_NEAR(bright.intensity / dim.intensity, 2.0, 0.3);
+  EXPECT_GT(bright.area_px, dim.area_px);
+
+  options.split_merged = false;
+  const auto whole = detectAll(frame.view, options);
+  ASSERT_EQ(whole.size(), 1u);
+  EXPECT_EQ(whole[0].merged_spots, 1);
+}
+
+TEST(BlobDetectorSplit, OneLargeNoisySpotIsNotSplit) {
+  std::mt19937 rng(5);
+  for (double d : {6.0, 12.0, 20.0}) {
+    Canvas canvas(48, 48);
+    canvas.addDisk(24.3, 23.8, d, 192.0);
+    const Frame frame = makeFrame(canvas.quantise(8.0, 255, &rng), 48, 48, PixelFormat::Mono8);
+    const auto blobs = detectAll(frame.view, defaultBlobOptions(PixelFormat::Mono8));
+    ASSERT_EQ(blobs.size(), 1u) << d;
+    EXPECT_EQ(blobs[0].merged_spots, 1);
+    EXPECT_GT(blobs[0].intensity_roundness, 0.9) << d;
+  }
+}
+
+TEST(BlobDetectorSplit, UnsplittableMergedSpotsAreRejectedByIntensityRoundness) {
+  // Edges 0.3 px apart: no valley between them, so one elongated component.
+  Canvas canvas(40, 30);
+  canvas.addDisk(15.0, 15.0, 2.5, 192.0);
+  canvas.addDisk(17.8, 15.4, 2.5, 192.0);
+  canvas.addDisk(28.4, 15.2, 2.5, 192.0);  // and a lone spot
+  const Frame frame = makeFrame(canvas.quantise(8.0, 255), 40, 30, PixelFormat::Mono8);
+  BlobDetectorOptions options = defaultBlobOptions(PixelFormat::Mono8);
+  const auto all = detectAll(frame.view, options);
+  ASSERT_EQ(all.size(), 2u);
+  std::printf("[ figures  ] merged pair: intensity roundness %.3f (outline %.3f); lone spot %.3f (outline %.3f)\n",
+              all[0].intensity_roundness, all[0].roundness, all[1].intensity_roundness, all[1].roundness);
+  EXPECT_LT(all[0].intensity_roundness, 0.7);
+  EXPECT_GT(all[1].intensity_roundness, 0.85);
+  options.min_intensity_roundness = 0.75;
+  const auto kept = detectAll(frame.view, options);
+  ASSERT_EQ(kept.size(), 1u);
+  EXPECT_NEAR(kept[0].x, 28.4, 0.02);
+}
+
+TEST(BlobDetectorSplit, SaturatedTouchingSpotsAreSeparated) {
+  Canvas canvas(40, 30);
+  canvas.addDisk(15.3, 15.0, 4.0, 600.0);  // clipped at 255
+  canvas.addDisk(21.6, 15.2, 4.0, 600.0);  // 2.3 px gap
+  const Frame frame = makeFrame(canvas.quantise(8.0, 255), 40, 30, PixelFormat::Mono8);
+  const auto blobs = detectAll(frame.view, defaultBlobOptions(PixelFormat::Mono8));
+  ASSERT_EQ(blobs.size(), 2u);
+  EXPECT_TRUE(blobs[0].saturated);
+  EXPECT_NEAR(std::min(blobs[0].x, blobs[1].x), 15.3, 0.15);
+  EXPECT_NEAR(std::max(blobs[0].x, blobs[1].x), 21.6, 0.15);
 }
 
 }  // namespace

@@ -159,6 +159,7 @@ Reconstructor::Reconstructor(std::vector<CameraModel> cameras, ReconstructionOpt
   scratch_projections_.resize(kMaxCameras);
   scratch_points_.resize(kMaxCameras);
   scratch_cameras_.resize(kMaxCameras);
+  scratch_rms_.reserve(kNoiseHistory);
 }
 
 void Reconstructor::prepareObservations(std::span<const std::vector<Centroid2D>> centroids) {
@@ -432,7 +433,7 @@ void Reconstructor::tryPair(int obs_a, int obs_b, ReconstructionStats* stats) {
   // explained: any other pair through it could only win if that candidate failed.
   // Skipping these keeps the accidental pairs, whose number grows with the square of
   // the marker count, from each paying for a support search.
-  if (in_multi_view_[obs_a] || in_multi_view_[obs_b]) {
+  if (in_multi_view_[obs_a] || in_multi_view_[obs_b] || used_[obs_a] || used_[obs_b]) {
     ++stats->rejected_explained;
     return;
   }
@@ -478,7 +479,7 @@ void Reconstructor::matchPair(const PairData& pair, ReconstructionStats* stats) 
   // Explained centroids are left out on both sides (see tryPair): after the first
   // few pairs most of the work is over ghosts and markers not yet seen.
   for (int o = bj; o < ej; ++o) {
-    if (in_multi_view_[o]) continue;
+    if (in_multi_view_[o] || used_[o]) continue;
     const Eigen::Vector3d& d = observations_[o].ray_in_world;
     const double pv = d.dot(pair.v), pw = d.dot(pair.w);
     const double s = std::hypot(pv, pw);
@@ -530,7 +531,7 @@ void Reconstructor::matchPair(const PairData& pair, ReconstructionStats* stats) 
   for (int oa = bi; oa < ei; ++oa) {
     // A candidate built while this loop runs can explain oa or the entries of j;
     // tryPair re-checks, so the lists need no update.
-    if (in_multi_view_[oa]) continue;
+    if (in_multi_view_[oa] || used_[oa]) continue;
     const Observation& a = observations_[oa];
     const Eigen::Vector3d line = pair.essential * a.normalised.homogeneous();
     const double phi = std::atan2(a.ray_in_world.dot(pair.w), a.ray_in_world.dot(pair.v)) + kPi;
@@ -606,7 +607,7 @@ bool Reconstructor::acceptCandidate(int id, ReconstructionStats* stats,
       }
       c.pending = false;
       if (*count >= markers->size()) markers->emplace_back();
-      Marker3D& out = (*markers)[(*count)++];
+          Marker3D& out = (*markers)[(*count)++];
       out.position_in_world = x;
       out.reprojection_rms_px = std::sqrt(sum_sq / c.views);
       out.cameras.clear();
@@ -704,32 +705,9 @@ void Reconstructor::dropOutlierViews(double max_residual_px, std::vector<Marker3
   }
 }
 
-void Reconstructor::reconstruct(std::span<const std::vector<Centroid2D>> centroids,
-                                std::vector<Marker3D>* markers, ReconstructionStats* stats,
-                                std::span<const Eigen::Vector3d> predicted_in_world) {
-  if (!markers) throw std::invalid_argument("Reconstructor::reconstruct: markers is null");
-  if (centroids.size() != cameras_.size())
-    throw std::invalid_argument(
-        "Reconstructor::reconstruct: one centroid list per camera expected");
-  ReconstructionStats local;
-  ReconstructionStats* s = stats ? stats : &local;
-  *s = ReconstructionStats{};
+void Reconstructor::acceptMultiView(ReconstructionStats* s, std::vector<Marker3D>* markers,
+                                    size_t* count) {
   const int n = static_cast<int>(cameras_.size());
-
-  input_ = centroids;
-  prepareObservations(centroids);
-  s->centroids = static_cast<int>(observations_.size());
-  used_.assign(observations_.size(), 0);
-  head_.assign(observations_.size(), -1);
-  in_multi_view_.assign(observations_.size(), 0);
-  links_.clear();
-  candidates_.clear();
-  buildGrids();
-  for (const PairData& pair : pairs_) matchPair(pair, s);
-
-  heap_.clear();
-  for (int id = 0; id < static_cast<int>(candidates_.size()); ++id) pushHeap(id);
-  size_t count = 0;
   const int min_multi = std::max(3, options_.min_cameras);
   while (!heap_.empty() && candidates_[heap_.front().second].views >= 3) {
     std::pop_heap(heap_.begin(), heap_.end());
@@ -762,24 +740,78 @@ void Reconstructor::reconstruct(std::span<const std::vector<Centroid2D>> centroi
       ++s->rejected_reprojection;
       continue;
     }
-    acceptCandidate(id, s, markers, &count);
+    acceptCandidate(id, s, markers, count);
   }
+}
 
-  // The multi-view markers measure this frame's image noise: their median RMS is
-  // about sigma (1.0 sigma at 3 views, 1.3 at many).
+void Reconstructor::reconstruct(std::span<const std::vector<Centroid2D>> centroids,
+                                std::vector<Marker3D>* markers, ReconstructionStats* stats,
+                                std::span<const Eigen::Vector3d> predicted_in_world) {
+  if (!markers) throw std::invalid_argument("Reconstructor::reconstruct: markers is null");
+  if (centroids.size() != cameras_.size())
+    throw std::invalid_argument(
+        "Reconstructor::reconstruct: one centroid list per camera expected");
+  ReconstructionStats local;
+  ReconstructionStats* s = stats ? stats : &local;
+  *s = ReconstructionStats{};
+  const int n = static_cast<int>(cameras_.size());
+
+  input_ = centroids;
+  prepareObservations(centroids);
+  s->centroids = static_cast<int>(observations_.size());
+  used_.assign(observations_.size(), 0);
+  head_.assign(observations_.size(), -1);
+  in_multi_view_.assign(observations_.size(), 0);
+  links_.clear();
+  candidates_.clear();
+  buildGrids();
+  for (const PairData& pair : pairs_) matchPair(pair, s);
+
+  heap_.clear();
+  for (int id = 0; id < static_cast<int>(candidates_.size()); ++id) pushHeap(id);
+  size_t count = 0;
+  acceptMultiView(s, markers, &count);
+
+  // The multi-view markers measure the image noise: their median RMS is about
+  // sigma (1.0 sigma at 3 views, 1.3 at many). A body hides most markers from all
+  // but two cameras, so one frame often has too few of them; the estimate pools
+  // the last kNoiseHistory such RMS values over frames (the noise of a rig does
+  // not change from one frame to the next).
+  for (size_t m = 0; m < count; ++m) {
+    if ((*markers)[m].cameras.size() < 3) continue;
+    noise_history_[static_cast<size_t>(noise_next_)] = (*markers)[m].reprojection_rms_px;
+    noise_next_ = (noise_next_ + 1) % kNoiseHistory;
+    noise_size_ = std::min(noise_size_ + 1, kNoiseHistory);
+  }
   double median_rms = std::numeric_limits<double>::infinity();
-  scratch_rms_.clear();
-  for (size_t m = 0; m < count; ++m)
-    if ((*markers)[m].cameras.size() >= 3)
-      scratch_rms_.push_back((*markers)[m].reprojection_rms_px);
-  if (scratch_rms_.size() >= static_cast<size_t>(kMinMarkersForNoise)) {
+  if (noise_size_ >= kMinMarkersForNoise) {
+    scratch_rms_.assign(noise_history_.begin(), noise_history_.begin() + noise_size_);
     auto mid = scratch_rms_.begin() + scratch_rms_.size() / 2;
     std::nth_element(scratch_rms_.begin(), mid, scratch_rms_.end());
     // Below a hundredth of a pixel the estimate is rounding, not noise (exact input).
     median_rms = std::max(*mid, kMinNoisePx);
   }
+  s->noise_px = std::isfinite(median_rms) ? median_rms : 0.0;
   if (options_.view_outlier_gate > 0.0 && std::isfinite(median_rms))
     dropOutlierViews(options_.view_outlier_gate * median_rms, markers, count, s);
+  // Second chance: a centroid that an accidental candidate of three or more views
+  // had claimed (a neighbour's point reprojecting onto it) was left out of the
+  // pairing above; if that candidate lost it, or the noise gate took it back, its
+  // true pair was never formed. Pair what is still unused once more.
+  bool stranded = false;
+  for (std::size_t o = 0; o < observations_.size(); ++o) {
+    if (in_multi_view_[o] && !used_[o]) stranded = true;
+    in_multi_view_[o] = 0;
+  }
+  if (stranded) {
+    const int first_new = static_cast<int>(candidates_.size());
+    for (const PairData& pair : pairs_) matchPair(pair, s);
+    for (int id = first_new; id < static_cast<int>(candidates_.size()); ++id) pushHeap(id);
+    const size_t before = count;
+    acceptMultiView(s, markers, &count);
+    if (count > before && options_.view_outlier_gate > 0.0 && std::isfinite(median_rms))
+      dropOutlierViews(options_.view_outlier_gate * median_rms, markers, count, s);
+  }
 
   // Two-view stage: everything left has two views. A centroid claimed by two live
   // candidates could be either; rather than guess, neither is output.

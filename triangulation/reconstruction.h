@@ -22,6 +22,10 @@
 //     m (m - 1) / 2 times; a centroid already in a candidate of three or more views
 //     is left out of later pairs altogether, which keeps the accidental epipolar
 //     coincidences (quadratic in the marker count) from costing a support search.
+//     After step 4 and its noise gate, the centroids such a candidate claimed but
+//     did not keep are paired once more with what is still unused (second chance):
+//     a neighbour's point reprojecting onto a two-view marker's centroid would
+//     otherwise hide that marker for as long as the coincidence lasts.
 //  4. Candidates are accepted best-first (more views, then lower RMS), each centroid
 //     used at most once; a candidate that lost a centroid to a better one is re-solved
 //     from what is left and queued again. Accepted points are refined by
@@ -87,9 +91,9 @@ struct ReconstructionOptions {
   double marker_diameter_m = 0.0;
   double diameter_tolerance_px = 1.0;     // [0, 100]
   double diameter_tolerance_ratio = 0.3;  // [0, 10]
-  // Noise gates, as multiples of the median RMS of the frame's markers of three or
-  // more views (about the centroid noise sigma); used when at least 5 such markers
-  // exist, 0 disables, [0, 100]. A view of a multi-view marker whose residual exceeds
+  // Noise gates, as multiples of the centroid noise: the median RMS of markers of
+  // three or more views, pooled over the last Reconstructor::kNoiseHistory such
+  // markers of this and earlier frames; used once 5 exist, 0 disables, [0, 100]. A view of a multi-view marker whose residual exceeds
   // view_outlier_gate times it (a merged blob, a neighbour's centroid) is dropped
   // while three or more views remain; a two-view candidate whose RMS exceeds
   // two_view_rms_gate times it is dropped before the ambiguity test.
@@ -134,14 +138,17 @@ struct ReconstructionStats {
   int rejected_overlap = 0;       // two-view point inside an output marker's sphere
   int accepted_by_prior = 0;      // two-view markers chosen by the temporal prior
   int outlier_views_dropped = 0;  // views removed from output markers by the noise gate
+  double noise_px = 0.0;          // centroid noise estimate the gates used; 0 = none yet
 };
 
 // Not thread-safe: reconstruct() reuses internal buffers, so one thread at a time
 // (any thread); use one Reconstructor per thread. After the first frames of a given
-// size it does not allocate.
+// size it does not allocate. Its only state across frames is the noise estimate
+// (see the noise gates); resetNoiseEstimate() forgets it, e.g. between takes.
 class Reconstructor {
  public:
   static constexpr int kMaxCameras = 32;
+  static constexpr int kNoiseHistory = 256;
 
   // Throws std::invalid_argument for fewer than 2 or more than kMaxCameras cameras
   // or invalid options.
@@ -155,6 +162,8 @@ class Reconstructor {
   void reconstruct(std::span<const std::vector<Centroid2D>> centroids,
                    std::vector<Marker3D>* markers, ReconstructionStats* stats = nullptr,
                    std::span<const Eigen::Vector3d> predicted_in_world = {});
+
+  void resetNoiseEstimate() { noise_size_ = noise_next_ = 0; }
 
   const std::vector<CameraModel>& cameras() const { return cameras_; }
   const ReconstructionOptions& options() const { return options_; }
@@ -217,6 +226,8 @@ class Reconstructor {
   bool acceptCandidate(int id, ReconstructionStats* stats, std::vector<Marker3D>* markers,
                        size_t* count);
   void pushHeap(int id);
+  // Accepts queued candidates of three or more views, best first (step 4).
+  void acceptMultiView(ReconstructionStats* stats, std::vector<Marker3D>* markers, size_t* count);
   bool overlapsMarker(const Eigen::Vector3d& x, const std::vector<Marker3D>& markers,
                       size_t count) const;
   void dropOutlierViews(double max_residual_px, std::vector<Marker3D>* markers, size_t count,
@@ -226,6 +237,10 @@ class Reconstructor {
   ReconstructionOptions options_;
   std::vector<CameraData> camera_data_;
   std::vector<PairData> pairs_;
+
+  // RMS of recent markers of three or more views (a ring), for the noise gates.
+  std::array<double, kNoiseHistory> noise_history_{};
+  int noise_size_ = 0, noise_next_ = 0;
 
   // Per-frame buffers, reused.
   std::span<const std::vector<Centroid2D>> input_;

@@ -41,6 +41,8 @@ void printDemoTable(const DemoSummary& s) {
   std::printf("%-34s %.3f %%\n", "ghosts (> 10 mm from any marker)", 100.0 * s.ghost_fraction);
   std::printf("%-34s %.2f %% of frames, %.3f %% of markers\n", "correct labels", 100.0 * s.label_accuracy,
               100.0 * s.marker_label_accuracy);
+  std::printf("%-34s %.2f %% of frames, %.3f %% of markers\n", "  live (before look-back)", 100.0 * s.live_label_accuracy,
+              100.0 * s.live_marker_label_accuracy);
   std::printf("%-34s %llu unlabelled, %llu mislabelled, %llu ghosts labelled\n", "label errors (marker-frames)",
               (unsigned long long)s.unlabelled_markers, (unsigned long long)s.mislabelled_markers,
               (unsigned long long)s.labelled_ghosts);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <deque>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -112,14 +113,26 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   }
   const std::size_t n = cameras.size();
   std::vector<BlobDetector> detectors;
-  for (std::size_t c = 0; c < n; ++c)
-    detectors.emplace_back(defaultBlobOptions(cameras[c]->configuration().pixel_format));
+  for (std::size_t c = 0; c < n; ++c) {
+    BlobDetectorOptions blob_options = defaultBlobOptions(cameras[c]->configuration().pixel_format);
+    // Two markers merged too closely to be split give one centroid between them,
+    // which pairs with either marker's other view into a point millimetres off;
+    // drop such blobs (one spot scores > 0.85). Arm: 99.6 % -> 99.9 % of markers
+    // reconstructed, 3D RMS 0.42 -> 0.22 mm.
+    blob_options.min_intensity_roundness = 0.75;
+    detectors.emplace_back(blob_options);
+  }
 
   ReconstructionOptions reconstruction_options;
   reconstruction_options.marker_diameter_m = rig_options.subject.marker_diameter_m;
   // Centroids of the simulated 2-3 px spots are good to ~0.05 px; a tight epipolar
   // band keeps two-view markers from looking ambiguous.
   reconstruction_options.epipolar_tolerance_px = 0.35;
+  // The gates' noise is that of the markers of three or more views, mostly lone
+  // spots (~0.02 px); a two-view marker is often one whose spot had a neighbour
+  // (split or biased, 0.05-0.15 px), so its gate is wider than the library's.
+  // Arm: 99.0 % -> 99.6 % reconstructed, ghosts 0.10 -> 0.20 %.
+  reconstruction_options.two_view_rms_gate = 6.0;
   // The capture volume, padded: subjects reach a little beyond it.
   reconstruction_options.volume_in_world = Eigen::AlignedBox3d(
       rig_options.rig.volume_min_in_world - Eigen::Vector3d(0.5, 0.5, 0.1),
@@ -159,11 +172,37 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   std::vector<char> delivered(n, 0);
   std::vector<double> detect_ms, reconstruct_ms, track_ms, wait_ms;
   ReconstructionScore reconstruction_score;
-  LabelScore label_score;
+  LabelScore label_score, live_label_score;
   DemoSummary summary;
   summary.cameras = static_cast<int>(n);
   summary.fps = options.fps;
   std::uint64_t blob_count = 0, camera_frames = 0, marker_count = 0;
+  // Frames wait label_window frames before they are scored and written, so that a
+  // trajectory labelled late is labelled from its start (within the window), as
+  // in a take's post-processing; live_label_score scores the labels as the
+  // tracker gave them, frame by frame.
+  struct PendingFrame {
+    std::uint64_t k = 0;
+    double t = 0;
+    std::vector<int> truth;  // per input point: the true marker, -1 = ghost
+    std::vector<TrackedMarker> markers;
+  };
+  std::deque<PendingFrame> pending;
+  const std::size_t label_window =
+      static_cast<std::size_t>(std::max(1.0, std::round(kLabelLookBackS * options.fps)));
+  std::vector<int> live_labels;
+  auto finalise = [&](const PendingFrame& f) {
+    std::vector<int> labels(f.truth.size(), -1), tracks(f.truth.size(), -1);
+    for (const TrackedMarker& tm : f.markers) {
+      const auto i = static_cast<std::size_t>(tm.input_index);
+      tracks[i] = tm.track_id;
+      labels[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
+      csv << f.k << ',' << f.t << ',' << (tm.label >= 0 ? flat_labels[static_cast<std::size_t>(tm.label)] : "")
+          << ',' << tm.position_in_world.x() << ',' << tm.position_in_world.y() << ','
+          << tm.position_in_world.z() << '\n';
+    }
+    summary.label_timeline.emplace_back(f.k, label_score.addFrame(f.truth, labels, tracks));
+  };
   auto last_progress = Clock::now();
 
   std::uint64_t next = 0;  // the trigger sequence we expect next
@@ -244,17 +283,38 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     }
     const std::vector<int> match =
         reconstruction_score.addFrame(truth.subject.markers_in_world, seen_by, points, residuals);
+    PendingFrame& frame = pending.emplace_back();
+    frame.k = k;
+    frame.t = t;
+    frame.truth = match;
+    for (const TrackedMarker& tm : tracked) frame.markers.push_back(tm);
+    std::sort(frame.markers.begin(), frame.markers.end(),
+              [](const TrackedMarker& a, const TrackedMarker& b) { return a.input_index < b.input_index; });
+    live_labels.assign(points.size(), -1);
     track_ids.assign(points.size(), -1);
-    std::vector<int> labels(points.size(), -1);
-    for (const TrackedMarker& tm : tracked) {
+    for (const TrackedMarker& tm : frame.markers) {
       const auto i = static_cast<std::size_t>(tm.input_index);
       track_ids[i] = tm.track_id;
-      labels[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
-      csv << k << ',' << t << ',' << (tm.label >= 0 ? flat_labels[static_cast<std::size_t>(tm.label)] : "")
-          << ',' << tm.position_in_world.x() << ',' << tm.position_in_world.y() << ','
-          << tm.position_in_world.z() << '\n';
+      live_labels[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
     }
-    summary.label_timeline.emplace_back(k, label_score.addFrame(match, labels, track_ids));
+    summary.live_label_timeline.emplace_back(k, live_label_score.addFrame(match, live_labels, track_ids));
+    // A trajectory labelled now carries its label back through the frames of the
+    // window in which the same track was still unlabelled.
+    for (const TrackedMarker& tm : frame.markers) {
+      if (tm.label < 0) continue;
+      for (auto it = pending.rbegin() + 1; it != pending.rend(); ++it) {
+        auto held = std::find_if(it->markers.begin(), it->markers.end(),
+                                 [&](const TrackedMarker& o) { return o.track_id == tm.track_id; });
+        if (held == it->markers.end()) continue;  // not seen in that frame
+        if (held->label >= 0) break;
+        held->label = tm.label;
+        ++summary.labels_back_filled;
+      }
+    }
+    while (pending.size() > label_window) {
+      finalise(pending.front());
+      pending.pop_front();
+    }
     ++summary.frames;
 
     if (progress && msSince(last_progress) > 200) {
@@ -265,6 +325,8 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
       progress(k + 1, total, summary);
     }
   }
+  for (const PendingFrame& f : pending) finalise(f);
+  pending.clear();
   for (std::size_t c = 0; c < n; ++c) {
     cameras[c]->stop();
     if (heads[c].buffer) cameras[c]->release(heads[c].buffer);
@@ -288,6 +350,8 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   summary.unlabelled_markers = label_score.unlabelledMarkers();
   summary.mislabelled_markers = label_score.mislabelledMarkers();
   summary.labelled_ghosts = label_score.labelledGhosts();
+  summary.live_label_accuracy = live_label_score.frameAccuracy();
+  summary.live_marker_label_accuracy = live_label_score.markerAccuracy();
   summary.stages = {{"wait for frames (render)", summarise(wait_ms)},
                     {"blob detection", summarise(detect_ms)},
                     {"triangulation", summarise(reconstruct_ms)},
@@ -319,6 +383,10 @@ void writeSummaryJson(const std::string& path, const DemoSummary& s) {
   j["unlabelled_markers"] = s.unlabelled_markers;
   j["mislabelled_markers"] = s.mislabelled_markers;
   j["labelled_ghosts"] = s.labelled_ghosts;
+  j["label_look_back_s"] = kLabelLookBackS;
+  j["labels_back_filled"] = s.labels_back_filled;
+  j["live_label_accuracy"] = s.live_label_accuracy;
+  j["live_marker_label_accuracy"] = s.live_marker_label_accuracy;
   for (const StageTiming& st : s.stages)
     j["stages_ms"][st.stage] = {{"mean", st.ms.mean}, {"p50", st.ms.p50}, {"p99", st.ms.p99}, {"max", st.ms.max}};
   std::ofstream f(path);

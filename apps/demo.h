@@ -32,6 +32,9 @@ struct StageTiming {
   Percentiles ms;  // per frame set
 };
 
+// How far back a trajectory's label is carried when its track is labelled late.
+inline constexpr double kLabelLookBackS = 1.0;
+
 struct DemoSummary {
   int cameras = 0;
   std::uint64_t frames = 0;          // frame sets processed
@@ -46,12 +49,19 @@ struct DemoSummary {
   double completeness = 0;           // of markers seen (resolvably, RigTruth::resolvable) by >= 2 cameras
   double ghost_fraction = 0;
   std::uint64_t id_switches = 0;
+  // Labels of trajectories: a track labelled late is labelled back through the
+  // last kLabelLookBackS seconds, as a take's post-processing would.
   double label_accuracy = 0;         // frames with every marker correctly labelled
   double marker_label_accuracy = 0;  // markers correctly labelled
+  std::uint64_t labels_back_filled = 0;  // marker-frames labelled from a later frame
+  // The same for the tracker's labels as it gave them, frame by frame (live).
+  double live_label_accuracy = 0;
+  double live_marker_label_accuracy = 0;
   std::uint64_t unlabelled_markers = 0, mislabelled_markers = 0, labelled_ghosts = 0;
   std::vector<StageTiming> stages;
   // Per processed frame set: (trigger sequence, every marker correctly labelled).
   std::vector<std::pair<std::uint64_t, bool>> label_timeline;
+  std::vector<std::pair<std::uint64_t, bool>> live_label_timeline;  // the same, live labels
 };
 
 // Progress callback: (frame sets done, total).

@@ -23,20 +23,23 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   EXPECT_EQ(s.frames, 1200u);
   EXPECT_EQ(s.frames_dropped, 0u);
   EXPECT_EQ(s.partial_sets, 0u);
-  // Issue targets met: 3D RMS <= 0.5 mm with true calibration (measured 0.486),
-  // ghosts < 0.5 % of output (measured 0.39 %).
+  // The issue's targets, with the figures measured on this scene:
+  // 3D RMS <= 0.5 mm with true calibration (0.22), ghosts < 0.5 % of the output
+  // (0.20 %), >= 99 % of markers resolvably seen by >= 2 cameras reconstructed
+  // within 2 mm (99.93 %), >= 99 % of frames with every marker correctly labelled
+  // (99.92 % with the 1 s look-back that labels trajectories from their start;
+  // the tracker's live labels: 96.8 % of frames, 99.42 % of markers).
   EXPECT_LE(s.reconstruction_mm.rms, 0.5);
-  EXPECT_LE(s.reconstruction_mm.p99, 2.0);
+  EXPECT_LE(s.reconstruction_mm.p99, 1.0);
   EXPECT_LT(s.ghost_fraction, 0.005);
   EXPECT_LT(s.reprojection_rms_px, 0.1);
   EXPECT_GT(s.markers_per_frame, 8.0);
-  // Below the issue's targets (>= 99 % of markers resolvably seen by >= 2
-  // cameras reconstructed, >= 99 % of frames fully labelled): measured 93.1 %
-  // and 93.0 % (99.1 % of markers labelled). These floors guard against
-  // regressions while the two-view matching is improved; see README.
-  EXPECT_GE(s.completeness, 0.92);
-  EXPECT_GE(s.label_accuracy, 0.91);
-  EXPECT_GE(s.marker_label_accuracy, 0.985);
+  EXPECT_GE(s.completeness, 0.99);
+  EXPECT_GE(s.label_accuracy, 0.99);
+  EXPECT_GE(s.marker_label_accuracy, 0.999);
+  // Live labels are a floor against regressions, below the target.
+  EXPECT_GE(s.live_label_accuracy, 0.95);
+  EXPECT_GE(s.live_marker_label_accuracy, 0.99);
   EXPECT_EQ(s.mislabelled_markers, 0u);  // missing labels, never wrong ones
   EXPECT_LE(s.id_switches, 2u);
 
@@ -69,7 +72,8 @@ TEST(DemoPipeline, MarkersAreLabelledAgainAfterVanishingForHalfASecond) {
   std::uint64_t first_after = 0;
   std::uint64_t first_correct_after = UINT64_MAX;
   std::uint64_t before = 0, correct_before = 0, after = 0, correct_after = 0;
-  for (const auto& [k, correct] : s.label_timeline) {
+  // The tracker's own labels, before the look-back labels trajectories from their start.
+  for (const auto& [k, correct] : s.live_label_timeline) {
     if (k < 240) {  // the 2 s before the blackout
       ++before;
       correct_before += correct;

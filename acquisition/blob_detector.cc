@@ -222,6 +222,20 @@ inline void addSpan(const std::uint8_t* row, [[maybe_unused]] int width, int a, 
   }
 }
 
+// sqrt(lambda_min / lambda_max) of a 2x2 covariance: 1 for a circle.
+double axisRatio(double cxx, double cyy, double cxy) {
+  const double half_diff = 0.5 * (cxx - cyy);
+  const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
+  return mean + spread > 0 ? std::sqrt(std::max(0.0, mean - spread) / (mean + spread)) : 1.0;
+}
+
+// The same for the union of n unit pixel squares from their coordinate sums (each
+// square adds 1/12 to the variances, so one pixel is 1 and a 1x2 pair 0.5).
+double pixelRoundness(double n, double sx, double sy, double sxx, double syy, double sxy) {
+  const double inv = 1.0 / n, mx = sx * inv, my = sy * inv;
+  return axisRatio(sxx * inv - mx * mx + 1.0 / 12, syy * inv - my * my + 1.0 / 12, sxy * inv - mx * my);
+}
+
 // Marks (1) the unlit pixels next to the component's own lit pixels (2): with
 // 8-connectivity a lit neighbour would have been part of the component.
 void markHaloPixels(std::vector<std::uint8_t>& mask, int ww, int wh) {
@@ -259,10 +273,7 @@ double intensityRoundnessOf(const std::vector<float>& value, const std::vector<s
     }
   if (!(sw > 0)) return 1.0;
   const double mx = sx / sw, my = sy / sw;
-  const double cxx = sxx / sw - mx * mx, cyy = syy / sw - my * my, cxy = sxy / sw - mx * my;
-  const double half_diff = 0.5 * (cxx - cyy);
-  const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
-  return mean + spread > 0 ? std::sqrt(std::max(0.0, mean - spread) / (mean + spread)) : 1.0;
+  return axisRatio(sxx / sw - mx * mx, syy / sw - my * my, sxy / sw - mx * my);
 }
 }  // namespace
 
@@ -452,11 +463,7 @@ bool BlobDetector::splitMerged(const ImageView& image, int root) {
   // an elongated outline): skip the window analysis, which is most of the cost of
   // a large spot. Its intensity roundness is then taken as the outline's.
   {
-    const double inv = 1.0 / area, mx = sx * inv, my = sy * inv;
-    const double cxx = sxx * inv - mx * mx + 1.0 / 12, cyy = syy * inv - my * my + 1.0 / 12;
-    const double cxy = sxy * inv - mx * my, half_diff = 0.5 * (cxx - cyy);
-    const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
-    const double outline = std::sqrt(std::max(0.0, mean - spread) / (mean + spread));
+    const double outline = pixelRoundness(area, sx, sy, sxx, syy, sxy);
     if (outline >= kRoundOutline) {
       shape_roundness_ = outline;
       return false;
@@ -657,12 +664,7 @@ bool BlobDetector::splitMerged(const ImageView& image, int root) {
   for (int i = 0; i < spots; ++i) {
     const Part& part = parts[i];
     if (part.n < options_.min_area_px || part.n > options_.max_area_px) continue;
-    const double mx = part.sx / part.n, my = part.sy / part.n;
-    const double cxx = part.sxx / part.n - mx * mx + 1.0 / 12, cyy = part.syy / part.n - my * my + 1.0 / 12;
-    const double cxy = part.sxy / part.n - mx * my;
-    const double half_diff = 0.5 * (cxx - cyy);
-    const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
-    const double roundness = std::sqrt(std::max(0.0, mean - spread) / (mean + spread));
+    const double roundness = pixelRoundness(part.n, part.sx, part.sy, part.sxx, part.syy, part.sxy);
     if (roundness < options_.min_roundness) continue;
     Blob b;
     b.x = wx0 + fit[i].x;
@@ -711,14 +713,7 @@ bool BlobDetector::measure(const ImageView& image, Blob* out) {
   }
   if (n < options_.min_area_px || n > options_.max_area_px) return false;
 
-  // Second moments of the union of unit pixel squares: each square adds 1/12.
-  const double inv_n = 1.0 / n;
-  const double mx = sx * inv_n, my = sy * inv_n;
-  const double cxx = sxx * inv_n - mx * mx + 1.0 / 12, cyy = syy * inv_n - my * my + 1.0 / 12;
-  const double cxy = sxy * inv_n - mx * my;
-  const double half_diff = 0.5 * (cxx - cyy);
-  const double mean = 0.5 * (cxx + cyy), spread = std::sqrt(half_diff * half_diff + cxy * cxy);
-  const double roundness = std::sqrt(std::max(0.0, mean - spread) / (mean + spread));
+  const double roundness = pixelRoundness(n, sx, sy, sxx, syy, sxy);
   if (roundness < options_.min_roundness) return false;
 
   // Integer sums over the window pixels that carry weight (value > background):

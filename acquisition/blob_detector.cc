@@ -582,7 +582,7 @@ bool BlobDetector::splitMerged(const ImageView& image, int root) {
   // leaving out saturated pixels: a clipped top would flatten the model.
   const int full_scale = maxValue(image.format);
   const float saturated_above = static_cast<float>(full_scale) - background - 0.5f;
-  fit_use_.assign(size, 0);
+  fit_use_.resize(size);
   for (std::size_t at = 0; at < size; ++at)
     fit_use_[at] = window_mask_[at] != 0 && window_[at] < saturated_above;
 

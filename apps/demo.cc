@@ -10,6 +10,7 @@
 #include <fstream>
 #include <iomanip>
 #include <nlohmann/json.hpp>
+#include <span>
 #include <stdexcept>
 
 #include "acquisition/blob_detector.h"
@@ -191,12 +192,21 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   const std::size_t label_window =
       static_cast<std::size_t>(std::max(1.0, std::round(kLabelLookBackS * options.fps)));
   std::vector<int> live_labels;
-  auto finalise = [&](const PendingFrame& f) {
-    std::vector<int> labels(f.truth.size(), -1), tracks(f.truth.size(), -1);
-    for (const TrackedMarker& tm : f.markers) {
+  // Per input point: its track and the true marker its label names (-1 = none).
+  auto scoringLabels = [&](std::span<const TrackedMarker> markers, std::size_t points_count,
+                           std::vector<int>* labels, std::vector<int>* tracks) {
+    labels->assign(points_count, -1);
+    tracks->assign(points_count, -1);
+    for (const TrackedMarker& tm : markers) {
       const auto i = static_cast<std::size_t>(tm.input_index);
-      tracks[i] = tm.track_id;
-      labels[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
+      (*tracks)[i] = tm.track_id;
+      (*labels)[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
+    }
+  };
+  auto finalise = [&](const PendingFrame& f) {
+    std::vector<int> labels, tracks;
+    scoringLabels(f.markers, f.truth.size(), &labels, &tracks);
+    for (const TrackedMarker& tm : f.markers) {
       csv << f.k << ',' << f.t << ',' << (tm.label >= 0 ? flat_labels[static_cast<std::size_t>(tm.label)] : "")
           << ',' << tm.position_in_world.x() << ',' << tm.position_in_world.y() << ','
           << tm.position_in_world.z() << '\n';
@@ -287,16 +297,8 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     frame.k = k;
     frame.t = t;
     frame.truth = match;
-    for (const TrackedMarker& tm : tracked) frame.markers.push_back(tm);
-    std::sort(frame.markers.begin(), frame.markers.end(),
-              [](const TrackedMarker& a, const TrackedMarker& b) { return a.input_index < b.input_index; });
-    live_labels.assign(points.size(), -1);
-    track_ids.assign(points.size(), -1);
-    for (const TrackedMarker& tm : frame.markers) {
-      const auto i = static_cast<std::size_t>(tm.input_index);
-      track_ids[i] = tm.track_id;
-      live_labels[i] = tm.label >= 0 ? label_to_truth[static_cast<std::size_t>(tm.label)] : -1;
-    }
+    frame.markers = tracked;
+    scoringLabels(frame.markers, points.size(), &live_labels, &track_ids);
     summary.live_label_timeline.emplace_back(k, live_label_score.addFrame(match, live_labels, track_ids));
     // A trajectory labelled now carries its label back through the frames of the
     // window in which the same track was still unlabelled.

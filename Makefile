@@ -6,7 +6,7 @@ TEST_DIR ?= build-test
 SANITIZE_DIR ?= build-asan
 DEMO_ARGS ?=
 
-.PHONY: deps demo build test bench sanitize clean
+.PHONY: deps demo build test bench accuracy sanitize clean
 
 deps:
 	@bash scripts/deps.sh
@@ -29,6 +29,12 @@ bench: deps
 	@cmake -S . -B $(RELEASE_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=Release -DMOCAP_BUILD_TESTS=OFF >/dev/null
 	@cmake --build $(RELEASE_DIR) -j $(JOBS)
 	@for b in $(RELEASE_DIR)/bench/*_bench; do echo "== $$b"; $$b --benchmark_min_time=0.2 || exit 1; done
+
+# The fitting accuracy study on the simulator: rewrites docs/fitting-accuracy.md.
+accuracy: deps
+	@cmake -S . -B $(RELEASE_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=Release -DMOCAP_BUILD_TESTS=OFF >/dev/null
+	@cmake --build $(RELEASE_DIR) -j $(JOBS) --target fitting_accuracy
+	./$(RELEASE_DIR)/bench/fitting_accuracy --out docs/fitting-accuracy.md
 
 clean:
 	rm -rf $(RELEASE_DIR) $(TEST_DIR) $(SANITIZE_DIR)

@@ -10,6 +10,8 @@
 
 #include "apps/backends.h"
 #include "apps/demo.h"
+#include "apps/fit.h"
+#include "apps/simulate.h"
 
 namespace mocap::apps {
 namespace {
@@ -47,7 +49,17 @@ void printDemoTable(const DemoSummary& s) {
               (unsigned long long)s.unlabelled_markers, (unsigned long long)s.mislabelled_markers,
               (unsigned long long)s.labelled_ghosts);
   std::printf("%-34s %llu\n", "identity switches", (unsigned long long)s.id_switches);
-  std::printf("%-34s %.2f s\n", "wall time", s.wall_s);
+  for (const JointError& e : s.joints) {
+    if (!e.ok) {
+      std::printf("%-34s not determined\n", ("joint " + e.name).c_str());
+    } else if (e.type == "hinge") {
+      std::printf("%-34s centre %.2f mm from the axis, axis %.2f deg\n", ("joint " + e.name + " (hinge)").c_str(),
+                  e.centre_error_mm, e.axis_error_deg);
+    } else {
+      std::printf("%-34s centre %.2f mm\n", ("joint " + e.name + " (ball)").c_str(), e.centre_error_mm);
+    }
+  }
+  std::printf("%-34s %.2f s (joint fit %.2f s)\n", "wall time", s.wall_s, s.joint_fit_s);
 }
 
 int runDemoCommand(DemoOptions options, const std::vector<std::string>& outages) {
@@ -88,6 +100,27 @@ int runDemoCommand(DemoOptions options, const std::vector<std::string>& outages)
                 options.out_dir.c_str(), options.out_dir.c_str());
   } catch (const std::exception& e) {
     std::cerr << "\nmocap demo: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
+
+int runSimulateCommand(const SimulateOptions& options, const std::string& out_dir) {
+  std::string error;
+  if (!options.IsValid(&error)) {
+    std::cerr << "mocap simulate: " << error << "\nRun 'mocap simulate --help' for the options.\n";
+    return 2;
+  }
+  try {
+    const SimulatedTake take = simulateTake(options);
+    writeSimulatedTake(out_dir, take);
+    std::printf("mocap simulate: %s%s, %d frames at %.0f Hz, %zu markers, noise %.2f mm, STA %.1f mm, seed %llu\n",
+                options.scenario.c_str(), options.dense ? " (dense)" : "", fitting::frameCount(take.markers_m),
+                options.fps, take.labels.size(), options.noise_mm, options.sta_mm, (unsigned long long)options.seed);
+    std::printf("wrote %s/markers.c3d, %s/model.yaml, %s/truth.json\n", out_dir.c_str(), out_dir.c_str(),
+                out_dir.c_str());
+  } catch (const std::exception& e) {
+    std::cerr << "mocap simulate: " << e.what() << "\n";
     return 1;
   }
   return 0;
@@ -134,6 +167,38 @@ int runCli(int argc, char** argv) {
   CLI::App* devices_cmd = app.add_subcommand("devices", "List the cameras of every backend");
   devices_cmd->add_option("--sim-cameras", device_cameras, "Cameras of the simulated rig")->capture_default_str();
 
+  SimulateOptions simulate;
+  std::string simulate_out;
+  CLI::App* simulate_cmd =
+      app.add_subcommand("simulate", "Write a simulated take: markers.c3d, model.yaml and truth.json");
+  simulate_cmd->add_option("--scenario", simulate.scenario, "Subject: arm | leg")->capture_default_str();
+  simulate_cmd->add_flag("--dense", simulate.dense, "Dense marker set (15 per segment)");
+  simulate_cmd->add_option("--out", simulate_out, "Output folder")->required();
+  simulate_cmd->add_option("--seconds", simulate.seconds, "Length of the take")->capture_default_str();
+  simulate_cmd->add_option("--fps", simulate.fps, "Frame rate")->capture_default_str();
+  simulate_cmd->add_option("--noise-mm", simulate.noise_mm, "Marker noise, per-axis sigma (mm)")->capture_default_str();
+  simulate_cmd->add_option("--sta-mm", simulate.sta_mm, "Soft-tissue artefact, RMS displacement per marker (mm)")
+      ->capture_default_str();
+  simulate_cmd->add_option("--seed", simulate.seed, "Seed of the motion, artefact and noise")->capture_default_str();
+  simulate_cmd->add_option("--gap-fraction", simulate.gap_fraction,
+                           "Fraction of each marker's frames lost to occlusion gaps (runs of 5-60 frames)")
+      ->capture_default_str();
+
+  FitCommandOptions fit;
+  CLI::App* fit_cmd = app.add_subcommand("fit", "Fit segments and joints to a marker file");
+  fit_cmd->add_option("--markers", fit.markers_path, "Marker file (C3D)")->required();
+  fit_cmd->add_option("--model", fit.model_path, "Model file (segments, labels, joints)")->required();
+  fit_cmd->add_option("--out", fit.out_path, "Result file (JSON)")->required();
+  fit_cmd->add_option("--segments", fit.segments, "Segment model: rigid | weighted | quadratic")->capture_default_str();
+  fit_cmd->add_option("--joints", fit.joints, "Joint solver: factorization | score-sara")->capture_default_str();
+  fit_cmd->add_option("--weighting", fit.weighting, "Marker weights of weighted/quadratic: rigidity | cauchy")
+      ->capture_default_str();
+  fit_cmd->add_flag("--online", fit.online, "Stream the frames through the on-line estimator");
+  fit_cmd->add_option("--refresh-every", fit.refresh_every, "On-line: frames between joint solves")
+      ->capture_default_str();
+  fit_cmd->add_option("--trajectories", fit.trajectories_path, "World joint trajectories (CSV)");
+  fit_cmd->add_option("--truth", fit.truth_path, "Ground truth (truth.json of mocap simulate): adds the errors");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -141,6 +206,8 @@ int runCli(int argc, char** argv) {
   }
   if (demo_cmd->parsed()) return runDemoCommand(demo, outages);
   if (devices_cmd->parsed()) return runDevicesCommand(device_cameras);
+  if (simulate_cmd->parsed()) return runSimulateCommand(simulate, simulate_out);
+  if (fit_cmd->parsed()) return runFit(fit);
   return 2;
 }
 

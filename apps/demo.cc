@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <span>
 #include <stdexcept>
@@ -160,6 +161,21 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     if (!camera->start(&error)) throw std::runtime_error(error);
 
   const auto total = static_cast<std::uint64_t>(std::llround(options.seconds * options.fps));
+  // The labelled markers as a take (3 rows per trigger, NaN where a label is absent)
+  // and the subject's true joints at each trigger: what the joint fit sees and is
+  // scored against.
+  fitting::MarkerMatrix labelled = fitting::MarkerMatrix::Constant(
+      3 * static_cast<Eigen::Index>(total), static_cast<Eigen::Index>(flat_labels.size()),
+      std::numeric_limits<double>::quiet_NaN());
+  formats::TruthFile joint_truth;
+  for (const sim::JointDescription& j : rig->subject().joints())
+    joint_truth.joints.push_back(formats::TruthJoint{j.name, j.type == sim::JointType::Hinge ? "hinge" : "ball",
+                                                     j.parent, j.child});
+  joint_truth.frames.resize(total);
+  for (formats::TruthFrame& f : joint_truth.frames) {
+    f.joint_centre_in_world.assign(joint_truth.joints.size(), Eigen::Vector3d::Zero());
+    f.joint_axis_in_world.assign(joint_truth.joints.size(), Eigen::Vector3d::UnitX());
+  }
   const auto frame_wait = options.realtime ? std::chrono::nanoseconds(static_cast<std::int64_t>(3e9 / options.fps))
                                            : std::chrono::nanoseconds(std::chrono::seconds(2));
   std::vector<Head> heads(n);
@@ -207,6 +223,8 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
     std::vector<int> labels, tracks;
     scoringLabels(f.markers, f.truth.size(), &labels, &tracks);
     for (const TrackedMarker& tm : f.markers) {
+      if (tm.label >= 0 && f.k < total)
+        labelled.block<3, 1>(3 * static_cast<Eigen::Index>(f.k), tm.label) = tm.position_in_world;
       csv << f.k << ',' << f.t << ',' << (tm.label >= 0 ? flat_labels[static_cast<std::size_t>(tm.label)] : "")
           << ',' << tm.position_in_world.x() << ',' << tm.position_in_world.y() << ','
           << tm.position_in_world.z() << '\n';
@@ -285,6 +303,12 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
       // Scoring against the truth of this trigger, counting only the cameras that
     // delivered a usable frame of it.
     const sim::RigTruth truth = rig->truth(t);
+    if (k < total) {
+      for (std::size_t j = 0; j < truth.subject.joints.size(); ++j) {
+        joint_truth.frames[k].joint_centre_in_world[j] = truth.subject.joints[j].centre_in_world;
+        joint_truth.frames[k].joint_axis_in_world[j] = truth.subject.joints[j].axis_in_world;
+      }
+    }
     seen_by.assign(truth.subject.markers_in_world.size(), 0);
     for (std::size_t c = 0; c < n; ++c) {
       if (!delivered[c]) continue;
@@ -354,6 +378,16 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   summary.labelled_ghosts = label_score.labelledGhosts();
   summary.live_label_accuracy = live_label_score.frameAccuracy();
   summary.live_marker_label_accuracy = live_label_score.markerAccuracy();
+  if (!model.joints.empty()) {
+    const auto fit_start = Clock::now();
+    const fitting::SkeletonModel skeleton = skeletonFromModel(model, flat_labels, model_path, "the labelled markers");
+    FitCommandOptions fit_options;  // weighted segments, factorization joints
+    const fitting::SkeletonFit fit = fitting::fitSkeleton(labelled, skeleton, skeletonFitOptions(fit_options));
+    summary.joints = scoreJoints(fit, skeleton, joint_truth, "the subject's truth");
+    for (std::size_t j = 0; j < fit.joints.size(); ++j)
+      if (!fit.joints[j].ok()) spdlog::warn("demo: joint '{}' not fitted: {}", fit.joints[j].joint.name, fit.joints[j].error);
+    summary.joint_fit_s = std::chrono::duration<double>(Clock::now() - fit_start).count();
+  }
   summary.stages = {{"wait for frames (render)", summarise(wait_ms)},
                     {"blob detection", summarise(detect_ms)},
                     {"triangulation", summarise(reconstruct_ms)},
@@ -389,6 +423,16 @@ void writeSummaryJson(const std::string& path, const DemoSummary& s) {
   j["labels_back_filled"] = s.labels_back_filled;
   j["live_label_accuracy"] = s.live_label_accuracy;
   j["live_marker_label_accuracy"] = s.live_marker_label_accuracy;
+  j["joints"] = nlohmann::json::array();
+  for (const JointError& e : s.joints) {
+    nlohmann::json o{{"name", e.name}, {"type", e.type}, {"fitted", e.ok}, {"frames", e.frames}};
+    if (e.ok) {
+      o["centre_error_mm"] = e.centre_error_mm;
+      if (e.type == "hinge") o["axis_error_deg"] = e.axis_error_deg;
+    }
+    j["joints"].push_back(o);
+  }
+  j["joint_fit_s"] = s.joint_fit_s;
   for (const StageTiming& st : s.stages)
     j["stages_ms"][st.stage] = {{"mean", st.ms.mean}, {"p50", st.ms.p50}, {"p99", st.ms.p99}, {"max", st.ms.max}};
   std::ofstream f(path);

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "apps/fit.h"
 #include "apps/scoring.h"
 #include "sim_devices/sim_backend.h"
 
@@ -59,6 +60,10 @@ struct DemoSummary {
   double live_marker_label_accuracy = 0;
   std::uint64_t unlabelled_markers = 0, mislabelled_markers = 0, labelled_ghosts = 0;
   std::vector<StageTiming> stages;
+  // Joints fitted from the labelled 3D markers (weighted segments, factorization
+  // joints), scored against the subject's true joints; empty for the wand.
+  std::vector<JointError> joints;
+  double joint_fit_s = 0;  // wall time of that fit
   // Per processed frame set: (trigger sequence, every marker correctly labelled).
   std::vector<std::pair<std::uint64_t, bool>> label_timeline;
   std::vector<std::pair<std::uint64_t, bool>> live_label_timeline;  // the same, live labels

@@ -13,3 +13,8 @@ foreach(src ${bench_sources})
   set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)
   list(APPEND bench_targets ${name})
 endforeach()
+
+# Not a Google Benchmark: the accuracy study that writes docs/fitting-accuracy.md.
+add_executable(fitting_accuracy ${PROJECT_SOURCE_DIR}/bench/fitting_accuracy.cc)
+target_link_libraries(fitting_accuracy PRIVATE mocap_apps)
+set_target_properties(fitting_accuracy PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)

@@ -42,6 +42,16 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   EXPECT_GE(s.live_marker_label_accuracy, 0.99);
   EXPECT_EQ(s.mislabelled_markers, 0u);  // missing labels, never wrong ones
   EXPECT_LE(s.id_switches, 2u);
+  // The joints fitted from the triangulated, labelled markers (0.24 mm 3D RMS): the
+  // issue's noise-only targets, ball centre < 1 mm and hinge axis < 0.5 deg (measured
+  // 0.15 mm, 0.14 mm from the axis, 0.17 deg).
+  ASSERT_EQ(s.joints.size(), 2u);
+  for (const JointError& e : s.joints) {
+    ASSERT_TRUE(e.ok) << e.name;
+    EXPECT_GT(e.frames, 1100) << e.name;
+    EXPECT_LT(e.centre_error_mm, 1.0) << e.name;
+    if (e.type == "hinge") EXPECT_LT(e.axis_error_deg, 0.5) << e.name;
+  }
 
   // The files a user gets.
   std::ifstream summary_file(options.out_dir + "/summary.json");
@@ -50,7 +60,7 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   for (const char* key : {"cameras", "frames", "fps", "wall_s", "frames_dropped", "blobs_per_frame",
                           "markers_per_frame", "reconstruction_rms_mm", "reconstruction_p99_mm",
                           "reconstruction_max_mm", "reprojection_rms_px", "ghost_fraction", "id_switches",
-                          "label_accuracy"})
+                          "label_accuracy", "joints"})
     EXPECT_TRUE(j.contains(key)) << key;
   EXPECT_EQ(j["frames"].get<int>(), 1200);
   std::ifstream csv(options.out_dir + "/markers.csv");

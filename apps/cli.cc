@@ -12,6 +12,8 @@
 #include "apps/demo.h"
 #include "apps/fit.h"
 #include "apps/simulate.h"
+#include "formats/c3d.h"
+#include "formats/trc.h"
 
 namespace mocap::apps {
 namespace {
@@ -126,6 +128,19 @@ int runSimulateCommand(const SimulateOptions& options, const std::string& out_di
   return 0;
 }
 
+int runExportCommand(const std::string& markers, const std::string& trc) {
+  try {
+    const formats::C3dData c3d = formats::readC3d(markers);
+    formats::writeTrc(trc, formats::markerMatrixMetres(c3d), c3d.labels, c3d.point_rate_hz, c3d.first_frame);
+    std::printf("mocap export: %s: %d frames, %d markers at %.0f Hz -> %s\n", markers.c_str(), c3d.frames, c3d.points(),
+                c3d.point_rate_hz, trc.c_str());
+  } catch (const std::exception& e) {
+    std::cerr << "mocap export: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
+
 int runDevicesCommand(int cameras) {
   drivers::CameraManager manager;
   registerBackends(&manager, cameras);
@@ -199,6 +214,11 @@ int runCli(int argc, char** argv) {
   fit_cmd->add_option("--trajectories", fit.trajectories_path, "World joint trajectories (CSV)");
   fit_cmd->add_option("--truth", fit.truth_path, "Ground truth (truth.json of mocap simulate): adds the errors");
 
+  std::string export_markers, export_trc;
+  CLI::App* export_cmd = app.add_subcommand("export", "Convert a marker file (C3D) to OpenSim's TRC");
+  export_cmd->add_option("--markers", export_markers, "Marker file (C3D)")->required();
+  export_cmd->add_option("--trc", export_trc, "Output TRC file (millimetres)")->required();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -208,6 +228,7 @@ int runCli(int argc, char** argv) {
   if (devices_cmd->parsed()) return runDevicesCommand(device_cameras);
   if (simulate_cmd->parsed()) return runSimulateCommand(simulate, simulate_out);
   if (fit_cmd->parsed()) return runFit(fit);
+  if (export_cmd->parsed()) return runExportCommand(export_markers, export_trc);
   return 2;
 }
 

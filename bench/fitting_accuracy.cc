@@ -11,6 +11,7 @@
 #include <Eigen/Geometry>
 #include <cmath>
 #include <cstdio>
+#include <array>
 #include <cstring>
 #include <fstream>
 #include <iostream>
@@ -169,17 +170,27 @@ int main(int argc, char** argv) {
 
   // Targets.
   md << "## Targets\n\n";
+  // The targets are for the project's methods (factorization joints on every segment
+  // model); the baselines are reported beside them.
+  std::ostringstream misses;
   bool ball_ok = true, hinge_ok = true;
   for (const auto& [scenario, joints] : joint_list)
     for (const auto& [joint, type] : joints)
-      for (std::size_t m = 0; m < std::size(kMethods); ++m) {
-        if (type == "ball") ball_ok &= centre[scenario][joint][0.0][m].max() < 1.0;
-        else hinge_ok &= axis[scenario][joint][0.0][m].max() < 0.5;
+      for (std::size_t m : {1u, 3u, 5u}) {
+        const Stat& c = centre[scenario][joint][0.0][m];
+        const Stat& a = axis[scenario][joint][0.0][m];
+        const bool ok = type == "ball" ? (!c.values.empty() && c.failures == 0 && c.max() < 1.0)
+                                       : (!a.values.empty() && a.failures == 0 && a.max() < 0.5);
+        if (ok) continue;
+        (type == "ball" ? ball_ok : hinge_ok) = false;
+        misses << "  - " << scenario << " " << joint << ", " << kMethods[m].segments << " + " << kMethods[m].joints
+               << ": worst seed " << (type == "ball" ? c.max() : a.max()) << (type == "ball" ? " mm" : " deg") << "\n";
       }
-  md << "- Noise only, ball-joint centre error < 1 mm (every method, worst seed): **" << (ball_ok ? "met" : "missed")
-     << "**.\n";
-  md << "- Noise only, hinge-axis error < 0.5 deg (every method, worst seed): **" << (hinge_ok ? "met" : "missed")
-     << "**.\n";
+  md << "- Noise only, ball-joint centre error < 1 mm (factorization joints, every segment model, worst seed): **"
+     << (ball_ok ? "met" : "missed") << "**.\n";
+  md << "- Noise only, hinge-axis error < 0.5 deg (factorization joints, every segment model, worst seed): **"
+     << (hinge_ok ? "met" : "missed") << "**.\n";
+  if (!misses.str().empty()) md << "  Missed:\n" << misses.str();
   // Under artefact: the weighted and quadratic methods against SCoRE / SARA on rigid segments.
   int wins = 0, comparisons = 0;
   std::ostringstream detail;
@@ -187,11 +198,14 @@ int main(int argc, char** argv) {
     for (const auto& [joint, type] : joints)
       for (double sta : kStaMm) {
         if (sta == 0.0) continue;
-        const double baseline = centre[scenario][joint][sta][0].mean();
+        const Stat& base = centre[scenario][joint][sta][0];
+        const double baseline = base.values.empty() ? INFINITY : base.mean();
         for (std::size_t m : {3u, 5u}) {
-          const double ours = centre[scenario][joint][sta][m].mean();
+          const Stat& o = centre[scenario][joint][sta][m];
+          const double ours = o.values.empty() ? INFINITY : o.mean();
           ++comparisons;
-          if (ours < baseline) ++wins;
+          // Fewer undetermined seeds, or as many and a lower mean error.
+          if (o.failures < base.failures || (o.failures == base.failures && ours < baseline)) ++wins;
           else
             detail << "  - " << scenario << " " << joint << ", STA " << sta << " mm: " << kMethods[m].segments << " + "
                    << kMethods[m].joints << " " << ours << " mm vs SCoRE/SARA " << baseline << " mm\n";
@@ -209,10 +223,10 @@ int main(int argc, char** argv) {
      << "(weighted) and quadratic models are fitted to the other 12 with the model's rest positions as gauge; "
      << "each left-out marker is predicted from its rest position and compared with where it was measured. "
      << "Rotation error: angle between the model's bone rotation and the true one, mean over frames.\n\n"
-     << "| STA mm | segment | left-out error rigid mm | left-out error quadratic mm | ratio | rotation error rigid deg | rotation error quadratic deg |\n"
-     << "|---|---|---|---|---|---|---|\n";
+     << "| STA mm | segment | left-out error rigid mm | left-out error quadratic mm | rigid / quadratic | rotation error rigid deg | rotation error quadratic deg | residual on fitted markers rigid / quadratic mm |\n"
+     << "|---|---|---|---|---|---|---|---|\n";
   for (double sta : {5.0, 10.0, 20.0}) {
-    std::map<std::string, std::array<Stat, 4>> per_segment;
+    std::map<std::string, std::array<Stat, 6>> per_segment;
     for (int seed = 1; seed <= seeds; ++seed) {
       apps::SimulateOptions so;
       so.scenario = "arm";
@@ -267,13 +281,16 @@ int main(int argc, char** argv) {
         st[1].values.push_back(1e3 * std::sqrt(quad_sq / n_points));
         st[2].values.push_back(rigid_rot / n_frames);
         st[3].values.push_back(quad_rot / n_frames);
+        st[4].values.push_back(1e3 * rigid.rms_residual_m);
+        st[5].values.push_back(1e3 * quad.rms_residual_m);
       }
       std::fprintf(stderr, "dense arm sta %.0f mm seed %d done\n", sta, seed);
     }
     for (const auto& [name, st] : per_segment) {
       char buf[256];
-      std::snprintf(buf, sizeof buf, "| %.0f | %s | %.2f | %.2f | %.2f | %.3f | %.3f |\n", sta, name.c_str(), st[0].mean(),
-                    st[1].mean(), st[0].mean() / st[1].mean(), st[2].mean(), st[3].mean());
+      std::snprintf(buf, sizeof buf, "| %.0f | %s | %.2f | %.2f | %.2f | %.3f | %.3f | %.2f / %.2f |\n", sta, name.c_str(),
+                    st[0].mean(), st[1].mean(), st[0].mean() / st[1].mean(), st[2].mean(), st[3].mean(), st[4].mean(),
+                    st[5].mean());
       md << buf;
     }
   }

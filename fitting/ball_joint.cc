@@ -55,6 +55,9 @@ bool JointFitOptions::IsValid(std::string* error) const {
   if (!(min_singular_ratio >= 1.0 && std::isfinite(min_singular_ratio)))
     return fail("JointFitOptions.min_singular_ratio = " + format(min_singular_ratio) +
                 ": expected a finite ratio >= 1 (1 disables the test)");
+  if (!(clear_off_axis_deg >= min_off_axis_deg && clear_off_axis_deg <= 180.0))
+    return fail("JointFitOptions.clear_off_axis_deg = " + format(clear_off_axis_deg) +
+                ": expected a value in [min_off_axis_deg, 180] degrees");
   return true;
 }
 
@@ -145,7 +148,10 @@ BallJointFit fitBallJoint(const SegmentFit& parent, const SegmentFit& child, Bal
   const double s6 = std::sqrt(std::max(0.0, eig7.eigenvalues()(1)));
   const double s7 = std::sqrt(std::max(0.0, eig7.eigenvalues()(0)));
   const bool flat = off_axis_deg < options.min_off_axis_deg;
-  if (flat || s6 < options.min_singular_ratio * s7)
+  // Above clear_off_axis_deg the motion is plainly not planar, and a low s6 / s7 means an
+  // inconsistent system (soft-tissue artefact), not a line of centres.
+  const bool ratio_applies = off_axis_deg < options.clear_off_axis_deg;
+  if (flat || (ratio_applies && s6 < options.min_singular_ratio * s7))
     throw FitError("ball joint: the relative rotation turns about one axis only (RMS off-axis rotation " +
                    format(off_axis_deg) + " deg, min_off_axis_deg " + format(options.min_off_axis_deg) +
                    "; s6/s7 = " + (flat ? std::string("n/a") : format(s6 / std::max(s7, 1e-300))) +

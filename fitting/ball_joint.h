@@ -52,6 +52,11 @@ struct JointFitOptions {
   //   ball, +-5 deg:    off-axis 4.8 deg, s6/s7 7-22 (0.5 mm), 2.5 (2 mm, 4 markers: error 26 mm).
   double min_off_axis_deg = 2.0;
   double min_singular_ratio = 3.0;  // s6 / s7 of the scaled 3F x 7 system
+  // The s6 / s7 test applies only below this off-axis RMS: noise makes a planar motion
+  // look at most 3.7 deg off-axis (2 mm, above), while soft-tissue artefact lowers s6 / s7
+  // of a clearly three-dimensional motion (simulated jogging hip, 6.1 deg off-axis: s6 / s7
+  // 2.2 at 5 mm artefact).
+  double clear_off_axis_deg = 5.0;
   bool IsValid(std::string* error) const;
 };
 

@@ -10,9 +10,6 @@
 #include <sstream>
 #include <stdexcept>
 #include <vector>
-#ifdef MOCAP_HINGE_DEBUG
-#include <cstdio>
-#endif
 
 #include "fitting/factorization_math.h"
 #include "fitting/joint_diagnostics.h"
@@ -175,8 +172,8 @@ class SharedAxisRefinement {
     Eigen::Matrix3Xd z = Eigen::Matrix3Xd::Zero(3, markers_);
     for (int i = 0; i < frames_; ++i) {
       const Eigen::Matrix3d second = (*r1)[i] * rotationAboutX((*phi)[i]);
-      z.leftCols(p1_).noalias() += (*r1)[i].transpose() * a_.block(3 * i, 0, 3, p1_);
-      z.rightCols(markers_ - p1_).noalias() += second.transpose() * a_.block(3 * i, p1_, 3, markers_ - p1_);
+      z.leftCols(p1_).noalias() += (*r1)[i].transpose().lazyProduct(a_.block(3 * i, 0, 3, p1_));
+      z.rightCols(markers_ - p1_).noalias() += second.transpose().lazyProduct(a_.block(3 * i, p1_, 3, markers_ - p1_));
     }
     z /= frames_;
 
@@ -184,7 +181,9 @@ class SharedAxisRefinement {
     std::vector<double> phi_try(frames_);
     Eigen::Matrix4Xd pose_step(4, frames_);
     double cost = this->cost(*r1, *phi, z);
-    for (int iteration = 0; iteration < kMaxGaussNewtonIterations && cost > 0.0; ++iteration) {
+    // Exact data leave only rounding to refine (RMS residual below 1e-10 of the data's).
+    if (cost <= 1e-20 * a_.squaredNorm()) return;
+    for (int iteration = 0; iteration < kMaxGaussNewtonIterations; ++iteration) {
       // Reduced system for the shape step: (F I - sum_f B_f^T A_f^-1 B_f) dz = -(g_z - sum_f B_f^T A_f^-1 g_f).
       reduced_.setIdentity();
       reduced_ *= frames_;
@@ -195,12 +194,12 @@ class SharedAxisRefinement {
         Eigen::Vector4d y = pose_gradient_;
         llt.matrixL().solveInPlace(y);
         llt.matrixL().solveInPlace(jacobian_);  // L^-1 B_f
-        reduced_.noalias() -= jacobian_.transpose() * jacobian_;
+        reduced_.selfadjointView<Eigen::Lower>().rankUpdate(jacobian_.transpose(), -1.0);
         rhs_.noalias() += jacobian_.transpose() * y;
       }
       rhs_ -= shape_gradient_sum_;
       reduced_.diagonal().array() += 1e-9 * frames_;
-      const Eigen::VectorXd dz = reduced_.ldlt().solve(rhs_);
+      const Eigen::VectorXd dz = reduced_.selfadjointView<Eigen::Lower>().ldlt().solve(rhs_);
       // Back-substitution: dx_f = -A_f^-1 (g_f + B_f dz).
       for (int i = 0; i < frames_; ++i) {
         linearize(i, (*r1)[i], (*phi)[i], z);
@@ -223,21 +222,16 @@ class SharedAxisRefinement {
       r1->swap(r1_try);
       phi->swap(phi_try);
       z = z_try;
-      const bool converged = cost - new_cost <= 1e-13 * cost;
-#ifdef MOCAP_HINGE_DEBUG
-      fprintf(stderr, "GN %d cost %.17g -> %.17g step %g |dz| %.3g max|dx| %.3g\n", iteration, cost, new_cost, step, dz.norm(), pose_step.cwiseAbs().maxCoeff());
-#endif
+      // Gauss-Newton converges quadratically here: a relative decrease of 1e-10 leaves
+      // parameter errors of ~1e-5 of their noise.
+      const bool converged = cost - new_cost <= 1e-10 * cost;
       cost = new_cost;
       if (converged) break;
     }
   }
 
  private:
-#ifdef MOCAP_HINGE_GN
-  static constexpr int kMaxGaussNewtonIterations = MOCAP_HINGE_GN;
-#else
   static constexpr int kMaxGaussNewtonIterations = 20;
-#endif
 
   static Eigen::Matrix3d rotationFromVector(const Eigen::Vector3d& v) {
     const double angle = v.norm();
@@ -272,7 +266,7 @@ class SharedAxisRefinement {
   void linearize(int i, const Eigen::Matrix3d& r1, double phi, const Eigen::Matrix3Xd& z) {
     if (i == 0) shape_gradient_sum_.setZero();
     const Eigen::Matrix3d rx = rotationAboutX(phi);
-    b_.noalias() = r1.transpose() * a_.middleRows<3>(3 * i);
+    b_.noalias() = r1.transpose().lazyProduct(a_.middleRows<3>(3 * i));
     pose_normal_.setZero();
     pose_gradient_.setZero();
     for (int p = 0; p < markers_; ++p) {
@@ -416,8 +410,8 @@ HingeJointFit fitHingeFactorization(const MarkerMatrix& parent_w, const SegmentF
   for (int f = 0, i = 0; f < all_frames; ++f) {
     if (!use[f]) continue;
     const Eigen::Matrix3d second = r1[i] * rotationAboutX(phi[i]);
-    s1.noalias() += r1[i].transpose() * parent_w.middleRows<3>(3 * f);
-    s2.noalias() += second.transpose() * child_w.middleRows<3>(3 * f);
+    s1.noalias() += r1[i].transpose().lazyProduct(parent_w.middleRows<3>(3 * f));
+    s2.noalias() += second.transpose().lazyProduct(child_w.middleRows<3>(3 * f));
     o1.noalias() += r1[i].transpose() * t1.col(i);
     o2.noalias() += second.transpose() * t2.col(i);
     motion.block<3, 3>(3 * i, 0) = r1[i];

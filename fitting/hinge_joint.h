@@ -19,9 +19,11 @@
 //     first column direction, the world axis).
 //  4. Metric upgrade of the blocks M(:,1:3) and M(:,[1 4 5]) with the upper-triangular
 //     factor (first column kept along the shared axis), signs matched, Q(1,1) averaged.
-//     Refinement (our choice of the two ALGORITHMS.md allows): per-segment weighted Kabsch
-//     with the shared-axis constraint R_2f = R_1f Rx(phi_f), alternated with the shape
-//     update s_p = mean_f R_f^T wr_fp until the poses stop changing.
+//     Refinement (our choice among those ALGORITHMS.md allows): the weighted least-squares
+//     fit of both segments' markers with the shared-axis constraint R_2f = R_1f Rx(phi_f),
+//     over poses and shapes jointly by Gauss-Newton (poses eliminated per frame, a 3P x 3P
+//     shape system accumulated over frames; 3-6 iterations). Alternating per-frame Kabsch
+//     with the shape update converged only linearly (~0.99 per round at 0.5 mm noise).
 //  5. The axis and a point on it: null vector of [M, (t_2 - t_1)/L] (TLS as for the ball
 //     joint), d = (u1 - u2, v1, w1, -v2, -w2).
 // The factorization's shapes are registered (weighted Kabsch) onto the fits'

@@ -139,9 +139,12 @@ JointDiagnosis diagnoseJoint(const MarkerMatrix& parent_w, const SegmentFit& par
   for (int f = 0; f < all_frames; ++f) {
     if (!complete[f]) continue;
     loadFrame(f);
-    gram.noalias() += centred.transpose() * centred;
-    gram_registered.noalias() += registered.transpose() * registered;
+    gram.selfadjointView<Eigen::Lower>().rankUpdate(centred.transpose());
+    gram_registered.selfadjointView<Eigen::Lower>().rankUpdate(registered.transpose());
   }
+
+  gram = gram.selfadjointView<Eigen::Lower>();
+  gram_registered = gram_registered.selfadjointView<Eigen::Lower>();
 
   // Singular values: Gram eigenvectors, then |W v_i| in a second pass.
   Eigen::VectorXd lambda, lambda_registered;

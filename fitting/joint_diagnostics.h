@@ -51,8 +51,9 @@ struct JointDiagnosisOptions {
   // and for hinges 100 / 97.9 / 94.8 / 85.4 % (0 / 0.5 / 1 / 2 mm); with >= 5 markers per
   // segment 100 / 100 / 99.5 / 96 %. The misses are mostly 4-marker segments: a block of 4
   // markers has no redundancy, and a flat tetrahedron's 4th direction is mostly noise. The
-  // unshared angles scale with the motion (a ball's theta2 follows its off-axis swing), so
-  // a ball swinging less than about +-12 deg off its main axis reads as a hinge.
+  // unshared angles scale with the motion: a ball's theta2 is about its off-axis swing
+  // amplitude (measured 5.2 / 9.7 / 14.3 deg for +-5 / 10 / 15 deg), so a ball swinging
+  // less than about +-12 deg off its main axis reads as a hinge.
   double shared_angle_deg = 12.0;
   // Below this relative range of motion the type is not determined: Free, with the reason.
   double min_range_of_motion_deg = 10.0;

@@ -112,8 +112,18 @@ void fitOneJoint(const SkeletonFitOptions& options, const MarkerMatrix& parent_w
     const BallSolver solver =
         options.joints == JointMethod::Factorization ? BallSolver::TotalLeastSquares : BallSolver::Score;
     BallJointFit b = fitBallJoint(parent, child, solver, options.joint);
-    if (options.joints == JointMethod::Factorization && options.refine_ball_joints)
-      b = refineBallJoint(parent_raw, parent, child_raw, child, b, options.refinement);
+    if (options.joints == JointMethod::Factorization && options.refine_ball_joints) {
+      // The refinement starts from both closed forms and keeps the lower marker cost:
+      // they converge to the same optimum when the joint is well determined, but under
+      // strong soft-tissue artefact the TLS start can be far off (simulated leg, 20 mm:
+      // hundreds of mm) where the SCoRE start is not.
+      JointRefinementSummary from_tls, from_score;
+      const BallJointFit refined_tls = refineBallJoint(parent_raw, parent, child_raw, child, b, options.refinement, &from_tls);
+      const BallJointFit score = fitBallJoint(parent, child, BallSolver::Score, options.joint);
+      const BallJointFit refined_score =
+          refineBallJoint(parent_raw, parent, child_raw, child, score, options.refinement, &from_score);
+      b = from_score.final_cost < from_tls.final_cost ? refined_score : refined_tls;
+    }
     out->centre_in_parent = b.centre_in_parent;
     out->centre_in_child = b.centre_in_child;
     out->rms_gap_m = b.rms_gap_m;

@@ -72,7 +72,16 @@ struct SkeletonFitOptions {
   // Weighting scheme of the Weighted and Quadratic segment models (Rigid ignores it).
   MarkerWeighting weighting = MarkerWeighting::RigidityThenCauchy;
   RigidFitOptions rigid;          // its `weighting` is overridden by the two fields above
-  QuadraticFitOptions quadratic;
+  // The quadratic model with the ridge of few-marker frames raised to 1e-1 m^2: a segment
+  // with fewer than 10 markers cannot determine the model, and the freedom the library's
+  // 1e-3 leaves goes into fitting the marker noise (simulated leg, 4 markers, 0.5 mm:
+  // ankle centre 1.0 mm against the rigid fit's 0.8 mm); at 1e-1 its rigid part stays
+  // within 0.03 deg of the rigid fit (fitting/quadratic_model.h).
+  QuadraticFitOptions quadratic = [] {
+    QuadraticFitOptions q;
+    q.few_markers_ridge = 1e-1;
+    return q;
+  }();
   JointFitOptions joint;
   // Factorization ball joints: the total-least-squares centre, then the joint-constrained
   // maximum-likelihood refinement of fitting/joint_refinement.h (SCoRE is left as users

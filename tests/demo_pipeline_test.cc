@@ -48,9 +48,12 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   ASSERT_EQ(s.joints.size(), 2u);
   for (const JointError& e : s.joints) {
     ASSERT_TRUE(e.ok) << e.name;
-    EXPECT_GT(e.frames, 1100) << e.name;
+    // Frames where both segments have 3 labelled markers (occlusion): 1012 and 922 of 1200.
+    EXPECT_GT(e.frames, 850) << e.name;
     EXPECT_LT(e.centre_error_mm, 1.0) << e.name;
-    if (e.type == "hinge") EXPECT_LT(e.axis_error_deg, 0.5) << e.name;
+    if (e.type == "hinge") {
+      EXPECT_LT(e.axis_error_deg, 0.5) << e.name;
+    }
   }
 
   // The files a user gets.

@@ -232,6 +232,16 @@ TEST(FitCommand, SimulateThenFitWritesTheResultTrajectoriesAndErrors) {
     while (std::getline(csv, line)) ++rows;
     EXPECT_GT(rows, 2 * 800) << online;
   }
+  // The same markers as OpenSim's TRC: one row per frame after the 5 header lines and
+  // the blank line.
+  ASSERT_EQ(runCliArgs({"export", "--markers", (dir / "markers.c3d").string(), "--trc", (dir / "markers.trc").string()}), 0);
+  std::ifstream trc(dir / "markers.trc");
+  std::string line;
+  std::getline(trc, line);
+  EXPECT_EQ(line.rfind("PathFileType\t4\t(X/Y/Z)", 0), 0u) << line;
+  int lines = 1;
+  while (std::getline(trc, line)) ++lines;
+  EXPECT_EQ(lines, 6 + 960);
 }
 
 // Bad models: each a clear error naming the culprit, exit status 2, no result written.

@@ -63,6 +63,17 @@ std::string cell(const Stat& s) {
   return out;
 }
 
+apps::SimulatedTake simulated(const char* scenario, bool dense, double sta_mm, int seed, double seconds) {
+  apps::SimulateOptions so;
+  so.scenario = scenario;
+  so.dense = dense;
+  so.seconds = seconds;
+  so.noise_mm = kNoiseMm;
+  so.sta_mm = sta_mm;
+  so.seed = static_cast<std::uint64_t>(seed);
+  return apps::simulateTake(so);
+}
+
 double rotationErrorDeg(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
   return Eigen::AngleAxisd(a.transpose() * b).angle() * 180.0 / std::numbers::pi;
 }
@@ -98,13 +109,7 @@ int main(int argc, char** argv) {
   for (const char* scenario : {"arm", "leg"}) {
     for (double sta : kStaMm) {
       for (int seed = 1; seed <= seeds; ++seed) {
-        apps::SimulateOptions so;
-        so.scenario = scenario;
-        so.seconds = seconds;
-        so.noise_mm = kNoiseMm;
-        so.sta_mm = sta;
-        so.seed = static_cast<std::uint64_t>(seed);
-        const apps::SimulatedTake take = apps::simulateTake(so);
+        const apps::SimulatedTake take = simulated(scenario, false, sta, seed, seconds);
         const fitting::SkeletonModel model = apps::skeletonFromModel(take.model, take.labels, "model", "take");
         if (joint_list[scenario].empty())
           for (const fitting::SkeletonJoint& j : model.joints)
@@ -228,14 +233,7 @@ int main(int argc, char** argv) {
   for (double sta : {5.0, 10.0, 20.0}) {
     std::map<std::string, std::array<Stat, 6>> per_segment;
     for (int seed = 1; seed <= seeds; ++seed) {
-      apps::SimulateOptions so;
-      so.scenario = "arm";
-      so.dense = true;
-      so.seconds = seconds;
-      so.noise_mm = kNoiseMm;
-      so.sta_mm = sta;
-      so.seed = static_cast<std::uint64_t>(seed);
-      const apps::SimulatedTake take = apps::simulateTake(so);
+      const apps::SimulatedTake take = simulated("arm", true, sta, seed, seconds);
       const fitting::SkeletonModel model = apps::skeletonFromModel(take.model, take.labels, "model", "take");
       for (std::size_t s = 0; s < model.segments.size(); ++s) {
         const fitting::SkeletonSegment& seg = model.segments[s];

@@ -31,7 +31,7 @@ TEST(FitBallJoint, TlsAndScoreRecoverTheCentreNoiseFree) {
   const auto pair = makePair(PairSpec{});
   const BallJointFit tls = fitBallJoint(pair.parent, pair.child, BallSolver::TotalLeastSquares);
   const BallJointFit score = fitBallJoint(pair.parent, pair.child, BallSolver::Score);
-  // Exact data: only rounding in the 7x7 normal matrix remains (measured 5e-15 m TLS, 1e-15 m SCoRE).
+  // Exact data: only rounding in the 7x7 normal matrix remains (measured 3e-15 m TLS, 3e-16 m SCoRE).
   EXPECT_LT((tls.centre_in_parent - pair.centre_in_parent).norm(), 1e-9);
   EXPECT_LT((tls.centre_in_child - pair.centre_in_child).norm(), 1e-9);
   EXPECT_LT((score.centre_in_parent - pair.centre_in_parent).norm(), 1e-9);
@@ -57,8 +57,8 @@ TEST(FitBallJoint, BothSolversWithinAMillimetreAtHalfMillimetreNoise) {
     const auto pair = makePair(spec);
     for (BallSolver solver : {BallSolver::TotalLeastSquares, BallSolver::Score}) {
       const BallJointFit fit = fitBallJoint(pair.parent, pair.child, solver);
-      // Measured 0.23 / 0.24 mm (TLS / SCoRE, 4 markers); Ehrig 2006 reports most methods
-      // within 3 mm at 1 mm noise; 1 mm is the brief's bound.
+      // Measured (parent frame) 0.23 / 0.24 mm (TLS / SCoRE, 4 markers), 0.16 / 0.16 mm (6);
+      // Ehrig 2006 reports most methods within 3 mm at 1 mm noise; 1 mm is the brief's bound.
       EXPECT_LT((fit.centre_in_parent - pair.centre_in_parent).norm(), 1e-3) << markers;
       EXPECT_LT((fit.centre_in_child - pair.centre_in_child).norm(), 1e-3) << markers;
       // The gap is the poses' noise at the joint, about 0.2 m from the markers: mm, not 0.

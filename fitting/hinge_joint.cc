@@ -19,6 +19,9 @@ namespace mocap::fitting {
 
 namespace {
 
+constexpr int kMaxFactorizationFrames = 8000;
+
+
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kMinFrames = 10;
 
@@ -376,10 +379,20 @@ HingeJointFit fitHingeFactorization(const MarkerMatrix& parent_w, const SegmentF
                    ")");
   for (int f = 0; f < all_frames; ++f)
     if (use[f] && (parent_w.middleRows<3>(3 * f).hasNaN() || child_w.middleRows<3>(3 * f).hasNaN())) use[f] = 0;
-  const int frames = static_cast<int>(std::count(use.begin(), use.end(), 1));
+  const int usable_frames = static_cast<int>(std::count(use.begin(), use.end(), 1));
   HingeJointFit fit;
   fit.range_of_motion_deg = relativeRangeOfMotionDeg(parent, child, use);
-  checkRangeAndFrames("hinge factorization", frames, fit.range_of_motion_deg, options);
+  checkRangeAndFrames("hinge factorization", usable_frames, fit.range_of_motion_deg, options);
+  // The axis is global: the factorization and its shared-axis refinement (Gauss-Newton
+  // over every frame, 3.7 s of 6.2 s for 100,000 frames) run on at most
+  // kMaxFactorizationFrames evenly spaced frames; the statistics use every frame.
+  const std::vector<std::uint8_t> all_used = use;
+  if (usable_frames > kMaxFactorizationFrames) {
+    const int stride = (usable_frames + kMaxFactorizationFrames - 1) / kMaxFactorizationFrames;
+    for (int f = 0, k = 0; f < all_frames; ++f)
+      if (use[f]) use[f] = (k++ % stride) == 0;
+  }
+  const int frames = static_cast<int>(std::count(use.begin(), use.end(), 1));
 
   // Weighted registration of each segment on its own weighted centroid.
   const Eigen::ArrayXd sw1 = w1.array().sqrt(), sw2 = w2.array().sqrt();
@@ -434,7 +447,7 @@ HingeJointFit fitHingeFactorization(const MarkerMatrix& parent_w, const SegmentF
   fit.centre_in_child = child_from_factor.b_from_a * Eigen::Vector3d(-d(0), -d(3), -d(4));
   orientAxes(&fit.axis_in_parent, &fit.axis_in_child);
   moveToNearestCentroid(parent, child, &fit);
-  fillStatistics(parent, child, use, &fit);
+  fillStatistics(parent, child, all_used, &fit);
   return fit;
 }
 

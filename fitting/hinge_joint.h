@@ -58,7 +58,7 @@ struct HingeJointFit {
   double rms_axis_deg = 0;    // RMS angle between R_p a_p and R_c a_c over frames
   int frames_used = 0;
   double range_of_motion_deg = 0;
-  Eigen::VectorXd singular_values;  // factorization: of the registered pair matrix (top 6); SARA: of the 3F x 6 system
+  Eigen::VectorXd singular_values;  // factorization: of the registered, weighted pair matrix (top 6); SARA: of the 3F x 6 system
 };
 
 // parent_w, child_w: the segments' marker matrices (3F x P1, 3F x P2, F = the fits' frame

@@ -65,13 +65,13 @@ void expectedAxisPoint(const SyntheticPair& pair, Eigen::Vector3d* in_parent, Ei
 
 TEST(SplitHingePair, RegisteredHingePairHasRankFive) {
   const Eigen::VectorXd hinge = Eigen::BDCSVD<Eigen::MatrixXd>(registeredPair(makePair(hingeSpec()))).singularValues();
-  // Exact data: s6 is rounding (1e-15 relative); s5 is small because a +-40 deg swing
-  // moves c4, c5 out of span(c2, c3) only at second order (measured 5e-3 of s1).
+  // Exact data: s6 is rounding (measured 2e-15 relative). s5 is the weakest real direction
+  // (measured 0.084 of s1 with 6 markers, 0.005 with 4): a +-40 deg swing moves c4, c5 out
+  // of span(c2, c3) partly only at second order.
   EXPECT_LT(hinge(5), 1e-12 * hinge(0));
   EXPECT_GT(hinge(4), 1e-3 * hinge(0));
-  PairSpec ball;
-  const Eigen::VectorXd free_axis = Eigen::BDCSVD<Eigen::MatrixXd>(registeredPair(makePair(ball))).singularValues();
-  EXPECT_GT(free_axis(5), 1e-3 * free_axis(0));  // a ball pair registered: rank 6
+  const Eigen::VectorXd ball = Eigen::BDCSVD<Eigen::MatrixXd>(registeredPair(makePair(PairSpec{}))).singularValues();
+  EXPECT_GT(ball(5), 1e-3 * ball(0));  // a ball pair registered: rank 6
 }
 
 TEST(SplitHingePair, THYieldsTheBlockZeros) {
@@ -79,7 +79,7 @@ TEST(SplitHingePair, THYieldsTheBlockZeros) {
   const int p1 = static_cast<int>(pair.parent_w.cols()), p2 = static_cast<int>(pair.child_w.cols());
   const HingeSubspaceSplit split = splitHingePair(registeredPair(pair), p1);
   const double scale = split.shape.cwiseAbs().maxCoeff();
-  // Rows 2-3 (0-based 1-2) vanish on the child, 4-5 on the parent; rounding only (measured ~1e-15).
+  // Rows 2-3 (0-based 1-2) vanish on the child, 4-5 on the parent; rounding only (measured 2e-15, 7e-15).
   EXPECT_LT(split.shape.block(1, p1, 2, p2).cwiseAbs().maxCoeff(), 1e-12 * scale);
   EXPECT_LT(split.shape.block(3, 0, 2, p1).cwiseAbs().maxCoeff(), 1e-12 * scale);
   // The other blocks carry the shape.
@@ -159,8 +159,9 @@ TEST(FitHingeFactorization, AxisWithinTenthOfADegreeAtHalfMillimetreNoise) {
     const HingeJointFit factor = fitHingeFactorization(pair.parent_w, pair.parent, pair.child_w, pair.child);
     const HingeJointFit sara = fitHingeSara(pair.parent, pair.child);
     for (const HingeJointFit* fit : {&factor, &sara}) {
-      // Measured with 4 markers: 0.061 deg / 0.25 mm (factorization), 0.050 deg / 0.14 mm
-      // (SARA). Ehrig 2007: nearly all axis methods within 1 mm RMS at 90 deg range of motion.
+      // Measured (axis / point-to-axis): 4 markers 0.065 deg / 0.27 mm (factorization),
+      // 0.050 deg / 0.14 mm (SARA); 8 markers 0.015 / 0.076 and 0.019 / 0.065. Ehrig 2007:
+      // nearly all axis methods within 1 mm RMS at 90 deg range of motion.
       EXPECT_LT(angleBetween(fit->axis_in_parent, pair.axis_in_parent) * 180 / 3.14159265358979, 0.1) << markers;
       EXPECT_LT(angleBetween(fit->axis_in_child, pair.axis_in_child) * 180 / 3.14159265358979, 0.1) << markers;
       EXPECT_LT(distanceToLine(fit->centre_in_parent, pair.centre_in_parent, pair.axis_in_parent), 1e-3) << markers;

@@ -38,12 +38,13 @@ Eigen::VectorXd directSingularValues(const SyntheticPair& pair) {
 TEST(DiagnoseJoint, UnregisteredBallPairHasRankSevenAndFreePairEight) {
   const auto ball = pairOf(PairJoint::Ball);
   const auto free_pair = pairOf(PairJoint::Free);
-  // Direct SVD of the raw [W_p W_c]: rounding only in s8 (measured ~1e-16 relative).
+  // Direct SVD of the raw [W_p W_c]: rounding only in s8; free pair: s8 = 0.012 of s1.
   const Eigen::VectorXd sb = directSingularValues(ball), sf = directSingularValues(free_pair);
   EXPECT_LT(sb(7), 1e-12 * sb(0));
   EXPECT_GT(sb(6), 1e-4 * sb(0));
   EXPECT_GT(sf(7), 1e-4 * sf(0));
-  // The diagnosis' values, through the Gram matrix with |W v_i|, resolve the same gap.
+  // The diagnosis' values, through the Gram matrix with |W v_i|, resolve the same gap
+  // (measured s8 = 6e-15 of s1; square roots of Gram eigenvalues would stop near 1e-8).
   const JointDiagnosis db = diagnose(ball), df = diagnose(free_pair);
   ASSERT_EQ(db.pair_singular_values.size(), 9);
   EXPECT_LT(db.pair_singular_values(7), 1e-12 * db.pair_singular_values(0));
@@ -57,7 +58,7 @@ TEST(DiagnoseJoint, RegisteredHingePairHasRankFive) {
   ASSERT_EQ(hinge.registered_pair_singular_values.size(), 7);
   const Eigen::VectorXd& s = hinge.registered_pair_singular_values;
   EXPECT_LT(s(5), 1e-12 * s(0));
-  EXPECT_GT(s(4), 1e-3 * s(0));  // small but real: the swing's second-order term (5e-3)
+  EXPECT_GT(s(4), 1e-3 * s(0));  // the weakest real direction (measured 0.084 of s1)
   EXPECT_GT(ball.registered_pair_singular_values(5), 1e-3 * ball.registered_pair_singular_values(0));
 }
 

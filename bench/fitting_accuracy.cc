@@ -101,7 +101,8 @@ int main(int argc, char** argv) {
      << kNoiseMm << " mm per-axis noise), " << seconds << " s at 120 Hz, seeds 1.." << seeds
      << ". Each cell: mean error over seeds (worst seed in brackets). Centre error: mean world distance over "
      << "frames from the true joint centre to the estimate (for a hinge: to the estimated axis line). Axis error: "
-     << "mean world angle between estimated and true hinge axes.\n\n";
+     << "mean world angle between estimated and true hinge axes. What the figures mean, and why targets are met or "
+     << "missed: `docs/fitting.md`.\n\n";
 
   // [scenario][joint][sta][method] -> stat
   std::map<std::string, std::map<std::string, std::map<double, std::vector<Stat>>>> centre, axis;

@@ -2,19 +2,28 @@
 // the estimator keeps only sums whose size depends on the markers and joints, never on
 // the number of frames.
 //
-// Per segment: a reference shape, frozen from the first frames in which the segment is
-// complete (its mean after Kabsch alignment) and refreshed at every refresh from the
-// running sum of R_f^T (x_fp - t_f); each frame's pose is the Kabsch registration of the
-// visible markers against the reference. Per joint: the normal equations of the batch
-// solvers, accumulated frame by frame — the 7x7 A^T A of the ball system (total least
-// squares or SCoRE) and, for a hinge, the 6x6 A^T A and 6-vector A^T b of the SARA system.
-// When a reference shape is refreshed, the poses against the old and the new shape
-// differ by a constant rigid transform (the best fit of one shape onto the other), so
-// the sums are transformed exactly instead of being mixed or re-accumulated.
+// Per segment: a reference shape, frozen from the first `reference_frames` frames in
+// which the segment is complete (their mean after Kabsch alignment); each frame's pose is
+// the Kabsch registration of the visible markers against it, and the running sum of
+// R_f^T (x_fp - t_f) gives the refined shape. Frames seen before every segment has its
+// reference wait (at most 8 x reference_frames of them) and are then replayed.
+// Per joint: the normal equations of the batch solvers, accumulated frame by frame —
+// the 7x7 A^T A of the ball system (total least squares or SCoRE) and, for a hinge, the
+// 6x6 A^T A and 6-vector A^T b of the SARA system.
 //
 // Every `refresh_every` frames (and at finish()) the joints are solved from the sums; the
 // estimate reports how far each joint moved since the previous refresh (convergence)
 // and the range of motion seen so far, since a joint is unobservable without rotation.
+// That range is the largest angle between a frame's relative rotation R_p^T R_c and the
+// first frame's (the batch fit's percentile of angles from the mean needs every frame);
+// below joint.min_range_of_motion_deg the joint stays undetermined. Degenerate motion:
+// a ball joint whose 7x7 system has a second eigenvalue below 1e-9 of the largest, or a
+// hinge whose axis halves vanish, is reported undetermined with the reason.
+//
+// Reference shapes are not refreshed: see online_fit.cc (a refreshed reference would
+// change later poses non-rigidly; a frozen one shifts the segment frame by an almost
+// constant transform, which the joint solve absorbs). The reported shape is the running
+// mean, and results are expressed in the batch fit's segment frames.
 #pragma once
 
 #include <Eigen/Core>

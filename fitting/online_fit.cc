@@ -57,7 +57,6 @@ struct SegmentState {
   Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
   Eigen::Vector3d translation = Eigen::Vector3d::Zero();
   Eigen::Matrix3Xd visible_ref, visible_x;  // scratch, sized to the columns once
-  Eigen::VectorXd visible_w;
 };
 
 // Sums of one joint's batch systems (ALGORITHMS.md section 7), against the frozen
@@ -366,7 +365,6 @@ OnlineSkeletonEstimator::OnlineSkeletonEstimator(SkeletonModel model, int marker
     const Eigen::Index n = static_cast<Eigen::Index>(seg.columns.size());
     st.visible_ref.resize(3, n);
     st.visible_x.resize(3, n);
-    st.visible_w = Eigen::VectorXd::Ones(n);
     st.reference_buffer.reserve(options.reference_frames);
     s.segments.push_back(std::move(st));
   }
@@ -377,6 +375,8 @@ OnlineSkeletonEstimator::OnlineSkeletonEstimator(SkeletonModel model, int marker
     js.child = s.model.segmentIndex(j.child);
     s.joints.push_back(js);
   }
+  // An estimate from no frames: every joint listed, each with the reason it is not yet
+  // determined; it is not counted as a refresh.
   s.refresh();
   s.estimate.refreshes = 0;
 }

@@ -4,6 +4,7 @@
 #include <Eigen/LU>
 #include <limits>
 #include <set>
+#include <utility>
 #include <stdexcept>
 
 namespace mocap::fitting {
@@ -194,7 +195,7 @@ SkeletonFit fitSkeleton(const MarkerMatrix& w, const SkeletonModel& model, const
   std::vector<MarkerMatrix> filled(model.segments.size()), raw(model.segments.size());
   for (std::size_t s = 0; s < model.segments.size(); ++s) {
     const SkeletonSegment& seg = model.segments[s];
-    const MarkerMatrix ws = segmentColumns(w, seg.columns);
+    MarkerMatrix ws = segmentColumns(w, seg.columns);
     SegmentResult r;
     r.name = seg.name;
     try {
@@ -214,7 +215,7 @@ SkeletonFit fitSkeleton(const MarkerMatrix& w, const SkeletonModel& model, const
     filled[s] = options.segments == SegmentModel::Quadratic ? rigidMarkers(r.fit) : fillGaps(ws, r.fit);
     // The ball refinement fits the markers themselves; for the quadratic model, the
     // markers as its rigid part sees them.
-    raw[s] = options.segments == SegmentModel::Quadratic ? filled[s] : ws;
+    raw[s] = options.segments == SegmentModel::Quadratic ? filled[s] : std::move(ws);
     result.segments.push_back(std::move(r));
   }
 

@@ -17,7 +17,6 @@
 #include "apps/simulate.h"
 #include "fitting/online_fit.h"
 #include "fitting/skeleton.h"
-#include "formats/c3d.h"
 
 namespace mocap::apps {
 namespace {
@@ -248,7 +247,6 @@ TEST(FitCommand, SimulateThenFitWritesTheResultTrajectoriesAndErrors) {
 TEST(FitCommand, BadModelsAreRefusedWithTheCulpritNamed) {
   const fs::path dir = scratch("fit-bad-model");
   ASSERT_EQ(runCliArgs({"simulate", "--out", dir.string(), "--seconds", "2"}), 0);
-  const formats::C3dData c3d = formats::readC3d((dir / "markers.c3d").string());
   formats::SubjectModel good = formats::readModelFile((dir / "model.yaml").string());
   struct Case {
     std::string name, expected;
@@ -278,7 +276,6 @@ TEST(FitCommand, BadModelsAreRefusedWithTheCulpritNamed) {
     EXPECT_NE(captured.str().find(model.string()), std::string::npos) << c.name << ": " << captured.str();
     EXPECT_FALSE(fs::exists(dir / (c.name + ".json"))) << c.name;
   }
-  (void)c3d;
 }
 
 // A take in which nothing moves: the joints are not determined, and the command says

@@ -219,8 +219,10 @@ std::unique_ptr<Subject> makeWand(const SubjectOptions& options, const WandOptio
 std::unique_ptr<Subject> makeLFrame(const SubjectOptions& options);
 std::unique_ptr<Subject> makeArm(const SubjectOptions& options);
 std::unique_ptr<Subject> makeLeg(const SubjectOptions& options);
+// Nothing in the volume (one static segment, no markers): what a mask recording sees.
+std::unique_ptr<Subject> makeEmptyScene(const SubjectOptions& options);
 
-// scenario is one of subjectScenarios(); throws std::invalid_argument otherwise.
+// scenario is one of subjectScenarios() or "empty"; throws std::invalid_argument otherwise.
 std::unique_ptr<Subject> makeSubject(std::string_view scenario, const SubjectOptions& options);
 const std::vector<std::string>& subjectScenarios();  // {"wand", "lframe", "arm", "leg"}
 

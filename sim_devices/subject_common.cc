@@ -84,8 +84,9 @@ std::unique_ptr<Subject> makeSubject(std::string_view scenario, const SubjectOpt
   if (scenario == "lframe") return makeLFrame(options);
   if (scenario == "arm") return makeArm(options);
   if (scenario == "leg") return makeLeg(options);
+  if (scenario == "empty") return makeEmptyScene(options);
   throw std::invalid_argument("makeSubject: unknown scenario '" + std::string(scenario) +
-                              "' (expected wand, lframe, arm or leg)");
+                              "' (expected wand, lframe, arm, leg or empty)");
 }
 
 namespace detail {

@@ -112,4 +112,13 @@ std::unique_ptr<Subject> makeLFrame(const SubjectOptions& options) {
       std::move(body), std::make_unique<StaticMotion>(world_from_lframe), options);
 }
 
+std::unique_ptr<Subject> makeEmptyScene(const SubjectOptions& options) {
+  detail::validateOrThrow(options);
+  detail::BodyModel body;
+  body.name = "empty";
+  body.segments.push_back(rigidSegment("nothing", 0.0));
+  return detail::makeKinematicSubject(std::move(body),
+                                      std::make_unique<StaticMotion>(Eigen::Isometry3d::Identity()), options);
+}
+
 }  // namespace mocap::sim

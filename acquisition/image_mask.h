@@ -6,18 +6,22 @@
 // radius) is masked: the detector drops it. Discs rather than a bitmap keep the mask
 // readable and small in a calibration file and make the test one comparison per disc.
 //
-// Building (buildMaskFromRecording): a short recording with nothing in the volume.
-// Per camera, the centroids of every frame are clustered (a centroid joins the first
-// cluster whose running mean is within cluster_radius_px); a cluster seen in at least
-// min_presence of the camera's good frames is a static reflection. Its disc is centred
-// on the mean centroid with radius = max distance of a member from the mean + the
-// blob's own radius (sqrt(area / pi), largest member) + margin_px.
+// Building (buildMask): a short recording with nothing in the volume. Per camera, the
+// centroids of every frame are clustered (a centroid joins the first cluster whose
+// running mean is within cluster_radius_px); a cluster seen in at least min_presence
+// of the camera's good frames is a static reflection (presence counts frames: two
+// centroids of one frame in one cluster are one sighting). Its disc is centred on the
+// mean centroid with radius = max distance of a member from the mean + the blob's own
+// radius (sqrt(area / pi), largest member) + margin_px. Centroids with a non-finite
+// position are ignored; a non-finite or negative area counts as 0.
 #pragma once
 
 #include <Eigen/Core>
 #include <span>
 #include <string>
 #include <vector>
+
+#include "acquisition/blob.h"
 
 namespace mocap {
 
@@ -51,5 +55,9 @@ struct MaskSample {
 // std::invalid_argument when the options are invalid. No frames gives an empty mask.
 ImageMask buildMask(std::span<const std::vector<MaskSample>> frames,
                     const MaskBuildOptions& options = {});
+
+// Drops the blobs whose centroid the mask covers (what every detection after a mask
+// calibration does); returns how many it dropped.
+std::size_t removeMaskedBlobs(const ImageMask& mask, std::vector<Blob>* blobs);
 
 }  // namespace mocap

@@ -1,1 +1,2 @@
-mocap_library(mocap_formats LINKS mocap_triangulation Eigen3::Eigen yaml-cpp nlohmann_json::nlohmann_json)
+mocap_library(mocap_formats LINKS mocap_triangulation mocap_acquisition Eigen3::Eigen yaml-cpp nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+target_include_directories(mocap_formats PRIVATE ${OpenCV_INCLUDE_DIRS})

@@ -25,14 +25,28 @@
 //
 // x_in_cam = R * x_in_world + t, OpenCV's convention (camera_model.h).
 //
+// Required: format, version, world_frame, cameras (at least one); per camera name,
+// image_width, image_height, K, distortion, has_extrinsics, and R and t when
+// has_extrinsics is 1. Optional (default 0 / "" / no mask): wand_length_m,
+// reprojection_rms_px, backend_id, mask, intrinsics_rms_px. A camera with
+// has_extrinsics 0 is written without R and t (a reader ignores them if present).
+// The reader also takes what other OpenCV programs write: distortion as 5x1, matrices
+// of dt f, XML or JSON FileStorage. K must have zero skew (the camera model has none).
+//
+// Doubles round-trip bit for bit (FileStorage writes %.16e and reads with strtod),
+// except that -0.0 comes back as +0.0.
+//
 // Errors: readCalibrationFile throws CalibrationFileError whose message names the
 // file, the camera (by name or index) and the field, and says what was expected
 // (e.g. "calibration.yaml: camera 2 (cam2): field 'K': expected a 3x3 matrix with
 // K(2,2) = 1, fx > 0, fy > 0"). Checked: format tag, version (1 only), every required
 // field present and of the right shape, finite values, image size > 0, fx, fy > 0,
 // R a rotation (|R^T R - I| < 1e-6, det > 0), mask radii > 0, unique camera names.
-// writeCalibrationFile writes to PATH.tmp then renames, so a failed write never
-// leaves half a file; it refuses (throws) when PATH exists and overwrite is false.
+// writeCalibrationFile writes to PATH.tmp, reads it back (FileStorage reports few write
+// errors, and a string it cannot represent would come back changed), then moves it to
+// PATH, so a failed write never leaves half a file; it refuses (throws) when PATH
+// exists and overwrite is false (without overwrite the move is a hard link, which
+// fails if PATH appeared meanwhile).
 #pragma once
 
 #include <Eigen/Geometry>

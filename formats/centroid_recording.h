@@ -18,12 +18,19 @@
 //     u64 trigger_sequence, i64 device_timestamp_ns, i64 host_timestamp_ns,
 //     u32 centroid count n, then n x { f64 x_px, f64 y_px, f32 area_px,
 //     f32 intensity }.
-// Records are appended as frames arrive; the writer flushes every record, so a take
-// cut short (power loss, crash) keeps every complete record. The reader stops at a
-// truncated final record, keeps what came before and reports it (truncated_tail);
-// anything else wrong (bad magic, version, camera index out of range, a count that
-// runs past the file, NaN coordinates) is an error naming the file, the byte offset
-// and the field.
+// Records are appended as frames arrive; the writer flushes every record to the OS
+// (no fsync), so a take cut short by a crash keeps every complete record. The reader
+// stops at a truncated final record, keeps what came before and reports it
+// (truncated_tail); anything else wrong (bad magic, version, camera_count different
+// from take.json's camera list, camera index out of range, reserved byte not 0, a
+// count that runs past the file while whole records follow it, non-finite
+// coordinates, a file shorter than its 16-byte header) is an error naming the file,
+// the byte offset and the field. A final record counts as truncated when the file
+// ends inside it and every field present is valid; bytes after the last record that
+// do not begin a record magic are an error.
+//
+// take.json: backend_id and created_utc are optional on reading; notes is written as
+// {} and not read.
 #pragma once
 
 #include <cstdint>
@@ -74,7 +81,9 @@ struct CentroidRecord {
 
 // Writes take.json at once and appends records to centroids.bin. Creating a take in
 // a folder that already holds a take.json or centroids.bin throws TakeError
-// (nothing already recorded is overwritten).
+// (nothing already recorded is overwritten); the folder is created when absent. The
+// info must have frame_rate_hz > 0 and at least one camera, names non-empty and
+// unique, width and height >= 0.
 class CentroidRecordingWriter {
  public:
   CentroidRecordingWriter(const std::string& take_dir, TakeInfo info);
@@ -82,7 +91,9 @@ class CentroidRecordingWriter {
   CentroidRecordingWriter(const CentroidRecordingWriter&) = delete;
   CentroidRecordingWriter& operator=(const CentroidRecordingWriter&) = delete;
 
-  // Throws TakeError on a write failure or a camera index out of range.
+  // Throws TakeError on a write failure, a camera index out of range or a
+  // non-finite x_px / y_px (which the reader would refuse); a refused record writes
+  // nothing. After a write failure every later write throws.
   void write(const CentroidRecord& record);
   std::uint64_t records() const { return records_; }
   void close();
@@ -106,7 +117,9 @@ CentroidTake readCentroidTake(const std::string& take_dir);
 
 // Records grouped by trigger sequence, ascending: sets[k][c] is camera c's record
 // index in take.records for the k-th trigger present, -1 when the camera has no good
-// record for it. Records with a non-good status are left out.
+// record for it. Records with a non-good status are left out; a camera with two good
+// records for one trigger keeps the first in file order. Throws TakeError for a record
+// whose camera index is outside take.info.cameras.
 struct TriggerSet {
   std::uint64_t trigger_sequence = 0;
   std::vector<int> record_of_camera;

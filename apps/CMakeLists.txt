@@ -4,6 +4,10 @@ add_library(mocap_apps STATIC ${app_sources})
 target_include_directories(mocap_apps PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(mocap_apps PUBLIC mocap_acquisition mocap_triangulation mocap_sim_devices
   mocap_formats mocap_fitting mocap_drivers spdlog::spdlog CLI11::CLI11 nlohmann_json::nlohmann_json)
+# The calibration report draws and writes PNGs (imgproc, imgcodecs); public, so the
+# tests that link mocap_apps can read the pictures back.
+target_link_libraries(mocap_apps PUBLIC ${OpenCV_LIBS})
+target_include_directories(mocap_apps SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 add_executable(mocap main.cc)
 target_link_libraries(mocap PRIVATE mocap_apps)
 # `build/mocap` is what the README and the Makefile run.

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "apps/backends.h"
+#include "apps/calibrate.h"
 #include "apps/demo.h"
 #include "apps/fit.h"
 #include "apps/simulate.h"
@@ -33,6 +34,18 @@ void printDemoTable(const DemoSummary& s) {
     std::printf("%-28s %10.3f %10.3f %10.3f %10.3f\n", st.stage.c_str(), st.ms.mean, st.ms.p50, st.ms.p99, st.ms.max);
   std::printf("\n%-34s %s\n", "figure", "value");
   std::printf("%-34s %d\n", "cameras", s.cameras);
+  if (s.calibration.estimated) {
+    const DemoCalibration& c = s.calibration;
+    std::printf("%-34s %d masked regions; wand %d frames, RMS %.3f px; %.1f s\n", "calibration (mask, wand, floor)",
+                c.masked_regions, c.wand_frames, c.reprojection_rms_px, c.seconds);
+    std::printf("%-34s %.2f mm mean, %.3f mm SD (held-out frames)\n", "  wand length", c.wand_length_mean_mm,
+                c.wand_length_sd_mm);
+    std::printf("%-34s centres <= %.2f mm, rotations <= %.3f deg\n", "  cameras vs truth (floor frame)",
+                c.camera_centre_error_mm_max, c.camera_rotation_error_deg_max);
+    std::printf("%-34s tilt %.4f deg, origin %.2f mm\n", "  floor vs truth", c.floor_tilt_deg, c.floor_origin_error_mm);
+  } else {
+    std::printf("%-34s the simulator's true cameras\n", "calibration");
+  }
   std::printf("%-34s %llu at %.0f fps (%llu partial sets)\n", "frame sets", (unsigned long long)s.frames, s.fps,
               (unsigned long long)s.partial_sets);
   std::printf("%-34s %llu\n", "frames dropped (all cameras)", (unsigned long long)s.frames_dropped);
@@ -170,6 +183,10 @@ int runCli(int argc, char** argv) {
   demo_cmd->add_option("--out", demo.out_dir, "Output folder")->capture_default_str();
   demo_cmd->add_flag("--realtime", demo.realtime, "Pace the simulated cameras by the wall clock");
   demo_cmd->add_flag("--dense", demo.dense, "Dense marker set (>= 15 per segment)");
+  demo_cmd->add_flag("--true-calibration", demo.true_calibration,
+                     "Capture with the simulator's true cameras (skip mask, wand and floor calibration)");
+  demo_cmd->add_option("--wand-seconds", demo.wand_seconds, "Length of the calibration wand wave")
+      ->capture_default_str();
   demo_cmd->add_option("--sta-mm", demo.sta_mm, "Soft-tissue artefact, RMS displacement per marker (mm)")
       ->capture_default_str();
   demo_cmd->add_option("--drop-probability", demo.faults.drop_probability, "Fault: frame loss probability")
@@ -219,6 +236,58 @@ int runCli(int argc, char** argv) {
   export_cmd->add_option("--markers", export_markers, "Marker file (C3D)")->required();
   export_cmd->add_option("--trc", export_trc, "Output TRC file (millimetres)")->required();
 
+  CLI::App* calibrate_cmd = app.add_subcommand("calibrate", "Calibrate the rig: intrinsics, mask, wand, floor");
+  calibrate_cmd->require_subcommand(1);
+  std::string backend;
+  auto addSource = [&](CLI::App* cmd, std::string* take, SimRigChoice* rig, double* seconds) {
+    cmd->add_option("--take", *take, "Take folder to read (with --backend sim: to record into)");
+    cmd->add_option("--backend", backend, "Record the take first from this backend (sim)");
+    cmd->add_option("--cameras", rig->cameras, "Simulated cameras")->capture_default_str();
+    cmd->add_option("--seed", rig->seed, "Seed of the simulated rig")->capture_default_str();
+    cmd->add_option("--fps", rig->fps, "Trigger rate of the simulated rig")->capture_default_str();
+    cmd->add_option("--seconds", *seconds, "Length of the simulated take")->capture_default_str();
+  };
+  IntrinsicsCommand intrinsics;
+  CLI::App* intrinsics_cmd =
+      calibrate_cmd->add_subcommand("intrinsics", "Calibrate one camera's lens from chessboard or ChArUco images");
+  intrinsics_cmd->add_option("--images", intrinsics.images, "Images of the board (glob, quoted)")->required();
+  intrinsics_cmd
+      ->add_option("--board", intrinsics.board,
+                   "chessboard:COLSxROWS:SQUARE_M (inner corners) | charuco:COLSxROWS:SQUARE_M:MARKER_M:DICT (squares)")
+      ->required();
+  intrinsics_cmd->add_option("--camera", intrinsics.camera, "The camera's name in the file")->capture_default_str();
+  intrinsics_cmd->add_flag("--fix-k3", intrinsics.fix_k3, "Hold k3 at 0");
+  intrinsics_cmd->add_flag("--zero-tangential", intrinsics.zero_tangential, "Hold p1 = p2 = 0");
+  intrinsics_cmd->add_option("--out", intrinsics.out, "Calibration file (YAML)")->capture_default_str();
+  intrinsics_cmd->add_flag("--force", intrinsics.force, "Replace an existing output file");
+  MaskCommand mask;
+  CLI::App* mask_cmd = calibrate_cmd->add_subcommand("mask", "Mask the static reflections seen with the volume empty");
+  addSource(mask_cmd, &mask.take, &mask.rig, &mask.seconds);
+  mask_cmd->add_option("--min-presence", mask.build.min_presence, "Fraction of frames a reflection must be in")
+      ->capture_default_str();
+  mask_cmd->add_option("--margin-px", mask.build.margin_px, "Added to each masked blob's radius")->capture_default_str();
+  mask_cmd->add_option("--out", mask.out, "Mask file (YAML)")->capture_default_str();
+  mask_cmd->add_flag("--force", mask.force, "Replace an existing output file");
+  WandCommand wand;
+  CLI::App* wand_cmd = calibrate_cmd->add_subcommand("wand", "Calibrate the rig's cameras from a wand wave");
+  addSource(wand_cmd, &wand.take, &wand.rig, &wand.seconds);
+  wand_cmd->add_option("--wand-mm", wand.wand_mm, "Wand length, end marker to end marker (mm)")->capture_default_str();
+  wand_cmd->add_option("--middle-fraction", wand.middle_fraction, "Middle marker's distance from W1 over the length")
+      ->capture_default_str();
+  wand_cmd->add_option("--intrinsics", wand.intrinsics, "Lens calibrations (glob, e.g. 'cam*.yaml')");
+  wand_cmd->add_option("--masks", wand.masks, "Mask file of mocap calibrate mask");
+  wand_cmd->add_option("--focal-px", wand.focal_px, "Starting focal length for cameras without intrinsics");
+  wand_cmd->add_option("--refine", wand.refine, "Intrinsics refined: none | focal | radial | all")->capture_default_str();
+  wand_cmd->add_option("--out", wand.out, "Calibration file (YAML)")->capture_default_str();
+  wand_cmd->add_flag("--force", wand.force, "Replace an existing output file");
+  FloorCommand floor;
+  CLI::App* floor_cmd = calibrate_cmd->add_subcommand("floor", "Set the world frame from an L-frame on the floor");
+  addSource(floor_cmd, &floor.take, &floor.rig, &floor.seconds);
+  floor_cmd->add_option("--calibration", floor.calibration, "Calibration file to set the floor of")->required();
+  floor_cmd->add_option("--out", floor.out, "Output file (default: the calibration file, with --force)");
+  floor_cmd->add_option("--marker-mm", floor.marker_mm, "L-frame marker diameter (mm)")->capture_default_str();
+  floor_cmd->add_flag("--force", floor.force, "Replace an existing output file (the old one is kept as .bak)");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -229,6 +298,15 @@ int runCli(int argc, char** argv) {
   if (simulate_cmd->parsed()) return runSimulateCommand(simulate, simulate_out);
   if (fit_cmd->parsed()) return runFit(fit);
   if (export_cmd->parsed()) return runExportCommand(export_markers, export_trc);
+  if (!backend.empty() && backend != "sim") {
+    std::fprintf(stderr, "error: --backend: only 'sim' can record calibration takes so far, got '%s'\n", backend.c_str());
+    return 2;
+  }
+  mask.sim = wand.sim = floor.sim = backend == "sim";
+  if (intrinsics_cmd->parsed()) return runCalibrateIntrinsics(intrinsics);
+  if (mask_cmd->parsed()) return runCalibrateMask(mask);
+  if (wand_cmd->parsed()) return runCalibrateWand(wand);
+  if (floor_cmd->parsed()) return runCalibrateFloor(floor);
   return 2;
 }
 

@@ -15,11 +15,15 @@
 #include <stdexcept>
 
 #include "acquisition/blob_detector.h"
+#include "apps/calibrate.h"
+#include "apps/calibration_report.h"
+#include "apps/sim_takes.h"
 #include "apps/subject_model.h"
 #include "drivers/camera_manager.h"
 #include "formats/model_file.h"
 #include "triangulation/marker_predictor.h"
 #include "triangulation/reconstruction.h"
+#include "triangulation/rig_alignment.h"
 #include "triangulation/tracker.h"
 
 namespace mocap::apps {
@@ -35,6 +39,109 @@ double msSince(Clock::time_point start) {
 struct Head {
   drivers::FrameBuffer* buffer = nullptr;
 };
+
+// The rig calibrated as a user would: a mask take with the volume empty, a wand
+// wave, an L-frame on the floor, each recorded from the simulated cameras and
+// detected like any take. Scoring only: the result is compared with the truth.
+struct RigCalibrationRun {
+  std::vector<CameraModel> cameras;  // floor frame
+  std::vector<ImageMask> masks;      // per camera
+  Eigen::Isometry3d frame_from_world = Eigen::Isometry3d::Identity();  // the truth's world -> calibrated world
+  DemoCalibration figures;
+};
+
+RigCalibrationRun calibrateSimulatedRig(const sim::SimRigOptions& capture_options, const DemoOptions& options,
+                                        const sim::SimRig& truth_rig) {
+  const auto start = Clock::now();
+  RigCalibrationRun run;
+  sim::SimRigOptions rig_options = capture_options;
+  rig_options.faults = {};
+  rig_options.trigger_rate_hz = options.calibration_fps;
+  rig_options.subject = {};
+  const std::filesystem::path takes = std::filesystem::path(options.out_dir) / "takes";
+  std::filesystem::remove_all(takes);
+  std::filesystem::create_directories(takes);
+
+  recordSimTake(rig_options, "mask", 0.5, (takes / "mask").string());
+  const std::vector<formats::CameraMask> masks = masksFromTake(formats::readCentroidTake((takes / "mask").string()));
+  for (const formats::CameraMask& m : masks) {
+    run.masks.push_back(m.mask);
+    run.figures.masked_regions += static_cast<int>(m.mask.discs.size());
+  }
+  formats::writeMaskFile((std::filesystem::path(options.out_dir) / "masks.yaml").string(), masks, true);
+
+  recordSimTake(rig_options, "wand", options.wand_seconds, (takes / "wand").string(), run.masks);
+  const formats::CentroidTake wand_take = formats::readCentroidTake((takes / "wand").string());
+  std::vector<CameraModel> initial;
+  for (const formats::TakeCamera& tc : wand_take.info.cameras) {
+    // The simulator's nominal lens as the starting point (no board calibration):
+    // the adjustment refines focal length, principal point and all distortion.
+    Intrinsics k;
+    k.width = tc.width;
+    k.height = tc.height;
+    k.fx = k.fy = rig_options.rig.focal_length_px;
+    k.cx = 0.5 * (tc.width - 1);
+    k.cy = 0.5 * (tc.height - 1);
+    initial.emplace_back(tc.name, k, Eigen::Isometry3d::Identity());
+  }
+  WandCalibrationOptions wand_options;
+  setRefinement("all", &wand_options);
+  const WandCalibrationResult wand = calibrateWand(wandFramesFromTake(wand_take), initial, wand_options);
+  formats::RigCalibration calibration = rigCalibrationFrom(wand, wand_take, masks, wand_options.wand.length_m);
+
+  recordSimTake(rig_options, "floor", 2.0, (takes / "floor").string(), run.masks);
+  const formats::CentroidTake floor_take = formats::readCentroidTake((takes / "floor").string());
+  const FloorResult floor = estimateFloor(
+      reconstructTake(floor_take, calibration.models(), {}, capture_options.subject.marker_diameter_m), LFrameSpec{});
+  applyFloorTo(&calibration, floor);
+  formats::writeCalibrationFile((std::filesystem::path(options.out_dir) / "calibration.yaml").string(), calibration,
+                                true);
+  run.cameras = calibration.models();
+  CalibrationReportInput report;
+  report.wand = &wand;
+  report.floor = &floor;
+  report.cameras = run.cameras;
+  report.world_frame = calibration.world_frame;
+  report.wand_length_m = wand_options.wand.length_m;
+  report.volume = Eigen::AlignedBox3d(rig_options.rig.volume_min_in_world, rig_options.rig.volume_max_in_world);
+  writeCalibrationReport(report, (std::filesystem::path(options.out_dir) / "calibration-report").string());
+
+  // Truth: the L-frame the floor take showed defines the calibrated world.
+  sim::SubjectOptions lframe_options;
+  lframe_options.marker_diameter_m = capture_options.subject.marker_diameter_m;
+  const Eigen::Isometry3d world_from_lframe = sim::makeLFrame(lframe_options)->sample(0.0).bones[0].world_from_segment;
+  run.frame_from_world = world_from_lframe.inverse();
+  std::vector<CameraModel> truth_in_frame;
+  for (const CameraModel& c : truth_rig.cameras())
+    truth_in_frame.emplace_back(c.name(), c.intrinsics(), c.camFromWorld() * world_from_lframe);
+  const RigComparison in_place = compareRigsInPlace(run.cameras, truth_in_frame);
+  Eigen::Vector3d z_true = Eigen::Vector3d::Zero();
+  for (std::size_t c = 0; c < run.cameras.size(); ++c)
+    z_true += truth_in_frame[c].camFromWorld().linear().transpose() * run.cameras[c].camFromWorld().linear() *
+              Eigen::Vector3d::UnitZ();
+  // Where the estimated floor origin is, in the true L-frame's frame (cam c maps it
+  // to the same camera coordinates in both).
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  for (std::size_t c = 0; c < run.cameras.size(); ++c)
+    origin += truth_in_frame[c].camFromWorld().inverse() * run.cameras[c].camFromWorld() * Eigen::Vector3d::Zero();
+  origin /= static_cast<double>(run.cameras.size());
+  DemoCalibration& f = run.figures;
+  f.estimated = true;
+  f.reprojection_rms_px = wand.reprojection_rms_px;
+  f.wand_length_sd_mm = 1e3 * wand.wand_length_sd_m;
+  f.wand_length_mean_mm = 1e3 * wand.wand_length_mean_m;
+  f.camera_centre_error_mm_max = 1e3 * in_place.max_centre_error_m;
+  f.camera_rotation_error_deg_max = in_place.max_rotation_error_deg;
+  f.floor_tilt_deg = std::acos(std::clamp(z_true.normalized().z(), -1.0, 1.0)) * 180.0 / M_PI;
+  f.floor_origin_error_mm = 1e3 * origin.norm();
+  f.wand_frames = wand.frames_used;
+  f.seconds = msSince(start) / 1e3;
+  spdlog::info("demo: calibrated {} cameras from {} wand frames: RMS {:.3f} px, wand {:.2f} +- {:.3f} mm, "
+               "centres within {:.2f} mm, floor tilt {:.4f} deg ({:.1f} s)",
+               run.cameras.size(), f.wand_frames, f.reprojection_rms_px, f.wand_length_mean_mm, f.wand_length_sd_mm,
+               f.camera_centre_error_mm_max, f.floor_tilt_deg, f.seconds);
+  return run;
+}
 
 }  // namespace
 
@@ -65,6 +172,14 @@ bool DemoOptions::IsValid(std::string* error) const {
     *error = "--sta-mm: expected 0..50, got " + std::to_string(sta_mm);
     return false;
   }
+  if (!(wand_seconds >= 5 && wand_seconds <= 600)) {
+    *error = "--wand-seconds: expected 5..600 (the wand must visit the volume), got " + std::to_string(wand_seconds);
+    return false;
+  }
+  if (!(calibration_fps >= 10 && calibration_fps <= 1000)) {
+    *error = "calibration_fps: expected 10..1000, got " + std::to_string(calibration_fps);
+    return false;
+  }
   return faults.IsValid(error);
 }
 
@@ -86,6 +201,12 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   rig_options.subject.duration_hint_s = std::max(1.0, options.seconds);
   rig_options.faults = options.faults;
   auto rig = std::make_shared<sim::SimRig>(rig_options);
+  RigCalibrationRun calibration;
+  calibration.cameras = rig->cameras();
+  calibration.masks.resize(rig->cameras().size());
+  if (!options.true_calibration) calibration = calibrateSimulatedRig(rig_options, options, *rig);
+  // Scoring: the truth in the calibrated world.
+  const Eigen::Isometry3d& frame_from_world = calibration.frame_from_world;
 
   // The subject's model file is the labeller's only knowledge of the subject.
   std::filesystem::create_directories(options.out_dir);
@@ -98,21 +219,7 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
 
   drivers::CameraManager manager;
   manager.addBackend(std::make_unique<sim::SimBackend>(rig));
-  std::vector<std::unique_ptr<drivers::Camera>> cameras;
-  for (const drivers::CameraInfo& info : manager.enumerate()) {
-    auto camera = manager.open(info.id, &error);
-    if (!camera) throw std::runtime_error(error);
-    drivers::CameraConfiguration config = camera->defaultConfiguration();
-    config.trigger_mode = drivers::TriggerMode::Hardware;
-    config.frame_rate_hz = options.fps;
-    config.exposure_us = std::min(500.0, 0.5e6 / options.fps);
-    config.buffer_count = 16;
-    const drivers::ValidationResult v = camera->validate(&config);
-    if (v.status == drivers::ValidationStatus::Invalid)
-      throw std::runtime_error(info.id + ": " + v.summary());
-    if (!camera->configure(config, &error)) throw std::runtime_error(error);
-    cameras.push_back(std::move(camera));
-  }
+  std::vector<std::unique_ptr<drivers::Camera>> cameras = openTriggeredCameras(&manager, options.fps);
   const std::size_t n = cameras.size();
   std::vector<BlobDetector> detectors;
   for (std::size_t c = 0; c < n; ++c) {
@@ -136,10 +243,16 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
   // Arm: 99.0 % -> 99.6 % reconstructed, ghosts 0.10 -> 0.20 %.
   reconstruction_options.two_view_rms_gate = 6.0;
   // The capture volume, padded: subjects reach a little beyond it.
-  reconstruction_options.volume_in_world = Eigen::AlignedBox3d(
-      rig_options.rig.volume_min_in_world - Eigen::Vector3d(0.5, 0.5, 0.1),
-      rig_options.rig.volume_max_in_world + Eigen::Vector3d(0.5, 0.5, 0.5));
-  Reconstructor reconstructor(rig->cameras(), reconstruction_options);
+  // In the calibrated world, which differs from the simulator's by the L-frame's
+  // placement (a few degrees and centimetres): its box around the transformed one.
+  Eigen::AlignedBox3d volume;
+  for (int corner = 0; corner < 8; ++corner)
+    volume.extend(
+        frame_from_world * Eigen::AlignedBox3d(rig_options.rig.volume_min_in_world - Eigen::Vector3d(0.5, 0.5, 0.1),
+                                               rig_options.rig.volume_max_in_world + Eigen::Vector3d(0.5, 0.5, 0.5))
+                               .corner(static_cast<Eigen::AlignedBox3d::CornerType>(corner)));
+  reconstruction_options.volume_in_world = volume;
+  Reconstructor reconstructor(calibration.cameras, reconstruction_options);
   MarkerPredictor predictor;
   std::vector<Eigen::Vector3d> predicted;
   TrackerOptions tracker_options;
@@ -271,6 +384,7 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
       if (h.buffer->metadata().status == drivers::FrameStatus::Success) {
         delivered[c] = 1;
         detectors[c].detect(h.buffer->image(), &blobs[c]);
+        removeMaskedBlobs(calibration.masks[c], &blobs[c]);
         for (const Blob& b : blobs[c])
           centroids[c].push_back(Centroid2D{Eigen::Vector2d(b.x, b.y), 2.0 * std::sqrt(b.area_px / M_PI)});
         blob_count += blobs[c].size();
@@ -302,11 +416,12 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
 
       // Scoring against the truth of this trigger, counting only the cameras that
     // delivered a usable frame of it.
-    const sim::RigTruth truth = rig->truth(t);
+    sim::RigTruth truth = rig->truth(t);
+    for (Eigen::Vector3d& x : truth.subject.markers_in_world) x = frame_from_world * x;
     if (k < total) {
       for (std::size_t j = 0; j < truth.subject.joints.size(); ++j) {
-        joint_truth.frames[k].joint_centre_in_world[j] = truth.subject.joints[j].centre_in_world;
-        joint_truth.frames[k].joint_axis_in_world[j] = truth.subject.joints[j].axis_in_world;
+        joint_truth.frames[k].joint_centre_in_world[j] = frame_from_world * truth.subject.joints[j].centre_in_world;
+        joint_truth.frames[k].joint_axis_in_world[j] = frame_from_world.linear() * truth.subject.joints[j].axis_in_world;
       }
     }
     seen_by.assign(truth.subject.markers_in_world.size(), 0);
@@ -392,6 +507,7 @@ DemoSummary runDemo(const DemoOptions& options, const ProgressFn& progress) {
                     {"blob detection", summarise(detect_ms)},
                     {"triangulation", summarise(reconstruct_ms)},
                     {"tracking + labels", summarise(track_ms)}};
+  summary.calibration = calibration.figures;
   writeSummaryJson((std::filesystem::path(options.out_dir) / "summary.json").string(), summary);
   return summary;
 }
@@ -433,6 +549,21 @@ void writeSummaryJson(const std::string& path, const DemoSummary& s) {
     j["joints"].push_back(o);
   }
   j["joint_fit_s"] = s.joint_fit_s;
+  if (s.calibration.estimated) {
+    const DemoCalibration& c = s.calibration;
+    j["calibration"] = {{"reprojection_rms_px", c.reprojection_rms_px},
+                        {"wand_length_sd_mm", c.wand_length_sd_mm},
+                        {"wand_length_mean_mm", c.wand_length_mean_mm},
+                        {"camera_centre_error_mm_max", c.camera_centre_error_mm_max},
+                        {"camera_rotation_error_deg_max", c.camera_rotation_error_deg_max},
+                        {"floor_tilt_deg", c.floor_tilt_deg},
+                        {"floor_origin_error_mm", c.floor_origin_error_mm},
+                        {"masked_regions", c.masked_regions},
+                        {"wand_frames", c.wand_frames},
+                        {"seconds", c.seconds}};
+  } else {
+    j["calibration"] = {{"true_calibration", true}};
+  }
   for (const StageTiming& st : s.stages)
     j["stages_ms"][st.stage] = {{"mean", st.ms.mean}, {"p50", st.ms.p50}, {"p99", st.ms.p99}, {"max", st.ms.max}};
   std::ofstream f(path);

@@ -25,7 +25,27 @@ struct DemoOptions {
   bool dense = false;
   double sta_mm = 0.0;            // soft-tissue artefact, RMS per marker
   sim::FaultOptions faults;
+  // Capture with the simulator's true cameras instead of calibrating the rig first
+  // (mask, wand wave, floor) and capturing with the estimate.
+  bool true_calibration = false;
+  double wand_seconds = 30.0;   // length of the calibration wand wave, at calibration_fps
+  double calibration_fps = 60.0;
   bool IsValid(std::string* error) const;
+};
+
+// How well the demo's own calibration did, against the simulator's truth.
+struct DemoCalibration {
+  bool estimated = false;               // false: the true cameras were used
+  double reprojection_rms_px = 0;       // of the wand adjustment
+  double wand_length_sd_mm = 0;         // held-out wand frames
+  double wand_length_mean_mm = 0;
+  double camera_centre_error_mm_max = 0;  // in the floor frame, against the true cameras
+  double camera_rotation_error_deg_max = 0;
+  double floor_tilt_deg = 0;            // estimated floor normal vs the true one
+  double floor_origin_error_mm = 0;     // estimated origin vs the L-frame's corner on the floor
+  int masked_regions = 0;               // over all cameras
+  int wand_frames = 0;                  // used by the adjustment
+  double seconds = 0;                   // wall time of recording + calibration
 };
 
 struct StageTiming {
@@ -60,6 +80,7 @@ struct DemoSummary {
   double live_marker_label_accuracy = 0;
   std::uint64_t unlabelled_markers = 0, mislabelled_markers = 0, labelled_ghosts = 0;
   std::vector<StageTiming> stages;
+  DemoCalibration calibration;
   // Joints fitted from the labelled 3D markers (weighted segments, factorization
   // joints), scored against the subject's true joints; empty for the wand.
   std::vector<JointError> joints;

@@ -15,11 +15,30 @@ std::string outDir(const std::string& name) {
   return (std::filesystem::temp_directory_path() / ("mocap_demo_test_" + name)).string();
 }
 
+DemoSummary runWithTrueCameras(DemoOptions options, const std::string& name) {
+  options.true_calibration = true;
+  options.out_dir = outDir(name);
+  return runDemo(options);
+}
+
 TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
-  DemoOptions options;  // arm, 4 cameras, 120 fps
+  DemoOptions options;  // arm, 4 cameras, 120 fps; calibrates the rig first
   options.seconds = 10.0;
   options.out_dir = outDir("default");
   const DemoSummary s = runDemo(options);
+  // The rig's own calibration (mask, 30 s wand wave at 60 fps, L-frame), from the
+  // simulator's nominal lens: issue 4's figures for the demo.
+  ASSERT_TRUE(s.calibration.estimated);
+  EXPECT_EQ(s.calibration.masked_regions, 4 * 5);  // every static reflection
+  EXPECT_LT(s.calibration.reprojection_rms_px, 0.1);
+  EXPECT_LT(s.calibration.wand_length_sd_mm, 0.5);
+  EXPECT_LT(s.calibration.camera_centre_error_mm_max, 2.0);
+  EXPECT_LT(s.calibration.floor_tilt_deg, 0.05);
+  EXPECT_LT(s.calibration.floor_origin_error_mm, 1.0);
+  // The same capture with the true cameras: the estimate costs at most 20 % of 3D RMS.
+  const DemoSummary truth = runWithTrueCameras(options, "default_true");
+  EXPECT_LE(s.reconstruction_mm.rms, 1.2 * truth.reconstruction_mm.rms)
+      << "estimated " << s.reconstruction_mm.rms << " mm, true " << truth.reconstruction_mm.rms << " mm";
   EXPECT_EQ(s.frames, 1200u);
   EXPECT_EQ(s.frames_dropped, 0u);
   EXPECT_EQ(s.partial_sets, 0u);
@@ -63,9 +82,13 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
   for (const char* key : {"cameras", "frames", "fps", "wall_s", "frames_dropped", "blobs_per_frame",
                           "markers_per_frame", "reconstruction_rms_mm", "reconstruction_p99_mm",
                           "reconstruction_max_mm", "reprojection_rms_px", "ghost_fraction", "id_switches",
-                          "label_accuracy", "joints"})
+                          "label_accuracy", "joints", "calibration"})
     EXPECT_TRUE(j.contains(key)) << key;
   EXPECT_EQ(j["frames"].get<int>(), 1200);
+  for (const char* key : {"reprojection_rms_px", "wand_length_sd_mm", "camera_centre_error_mm_max", "floor_tilt_deg"})
+    EXPECT_TRUE(j["calibration"].contains(key)) << key;
+  for (const char* file : {"calibration.yaml", "masks.yaml", "takes/wand/take.json", "calibration-report/cameras-top.png"})
+    EXPECT_TRUE(std::filesystem::exists(options.out_dir + "/" + file)) << file;
   std::ifstream csv(options.out_dir + "/markers.csv");
   std::string header;
   std::getline(csv, header);
@@ -78,6 +101,7 @@ TEST(DemoPipeline, DefaultArmSceneMeetsTheAccuracyTargets) {
 TEST(DemoPipeline, MarkersAreLabelledAgainAfterVanishingForHalfASecond) {
   DemoOptions options;
   options.seconds = 4.0;
+  options.true_calibration = true;
   options.out_dir = outDir("blackout");
   // Every camera blind from 2.0 s to 2.5 s: all markers vanish.
   for (int c = 0; c < options.cameras; ++c) options.faults.outages.push_back({c, 2.0, 2.5});
@@ -110,6 +134,7 @@ TEST(DemoPipeline, MarkersAreLabelledAgainAfterVanishingForHalfASecond) {
 TEST(DemoPipeline, DroppedFramesAndACameraOutageAreCountedAndSurvived) {
   DemoOptions options;
   options.seconds = 3.0;
+  options.true_calibration = true;
   options.out_dir = outDir("faults");
   options.faults.drop_probability = 0.02;
   options.faults.outages.push_back({1, 1.0, 2.0});
@@ -132,6 +157,9 @@ TEST(DemoPipeline, SameSeedGivesTheSameResult) {
   EXPECT_EQ(a.reconstruction_mm.rms, b.reconstruction_mm.rms);
   EXPECT_EQ(a.markers_per_frame, b.markers_per_frame);
   EXPECT_EQ(a.blobs_per_frame, b.blobs_per_frame);
+  // The calibration, too, is repeatable.
+  EXPECT_EQ(a.calibration.reprojection_rms_px, b.calibration.reprojection_rms_px);
+  EXPECT_EQ(a.calibration.camera_centre_error_mm_max, b.calibration.camera_centre_error_mm_max);
 }
 
 TEST(DemoOptions, OneCameraIsRefusedWithTheReason) {

@@ -6,7 +6,7 @@ TEST_DIR ?= build-test
 SANITIZE_DIR ?= build-asan
 DEMO_ARGS ?=
 
-.PHONY: deps demo build test bench accuracy sanitize clean
+.PHONY: deps demo build test bench accuracy calibration-accuracy sanitize clean
 
 deps:
 	@bash scripts/deps.sh
@@ -35,6 +35,12 @@ accuracy: deps
 	@cmake -S . -B $(RELEASE_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=Release -DMOCAP_BUILD_TESTS=OFF >/dev/null
 	@cmake --build $(RELEASE_DIR) -j $(JOBS) --target fitting_accuracy
 	./$(RELEASE_DIR)/bench/fitting_accuracy --out docs/fitting-accuracy.md
+
+# The calibration accuracy study on the simulator: rewrites docs/calibration-accuracy.md.
+calibration-accuracy: deps
+	@cmake -S . -B $(RELEASE_DIR) -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=Release -DMOCAP_BUILD_TESTS=OFF >/dev/null
+	@cmake --build $(RELEASE_DIR) -j $(JOBS) --target calibration_accuracy
+	./$(RELEASE_DIR)/bench/calibration_accuracy --out docs/calibration-accuracy.md
 
 clean:
 	rm -rf $(RELEASE_DIR) $(TEST_DIR) $(SANITIZE_DIR)

@@ -18,3 +18,9 @@ endforeach()
 add_executable(fitting_accuracy ${PROJECT_SOURCE_DIR}/bench/fitting_accuracy.cc)
 target_link_libraries(fitting_accuracy PRIVATE mocap_apps)
 set_target_properties(fitting_accuracy PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)
+
+# Not a Google Benchmark either: the calibration accuracy study that writes
+# docs/calibration-accuracy.md.
+add_executable(calibration_accuracy ${PROJECT_SOURCE_DIR}/bench/calibration_accuracy.cc)
+target_link_libraries(calibration_accuracy PRIVATE mocap_apps)
+set_target_properties(calibration_accuracy PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)

@@ -2,6 +2,8 @@
 
 #include <stdexcept>
 
+#include "sim_devices/occluder.h"
+
 #include "sim_devices/subject_kinematics.h"
 
 namespace mocap::sim {
@@ -95,6 +97,30 @@ std::vector<std::vector<std::vector<Eigen::Vector2d>>> synthesizeStaticViews(
       views.push_back(viewOf(cameras[c], frame.markers_in_world, o,
                              hashKey(o.seed ^ 0x5f100dULL, static_cast<std::uint64_t>(s), c)));
     out.push_back(std::move(views));
+  }
+  return out;
+}
+
+SubjectViews synthesizeSubjectViews(const std::vector<CameraModel>& cameras, const Subject& subject,
+                                    int samples, double rate_hz, const SyntheticViewOptions& o,
+                                    double marker_radius_m) {
+  if (!(rate_hz > 0) || samples < 0 || !(marker_radius_m > 0))
+    throw std::invalid_argument("synthesizeSubjectViews: rate_hz > 0, samples >= 0, marker_radius_m > 0");
+  SubjectViews out;
+  std::vector<Eigen::Vector3d> seen;
+  for (int s = 0; s < samples; ++s) {
+    const SubjectFrame frame = subject.sample(s / rate_hz);
+    std::vector<std::vector<Eigen::Vector2d>> views;
+    for (std::size_t c = 0; c < cameras.size(); ++c) {
+      seen.clear();
+      for (const Eigen::Vector3d& p : frame.markers_in_world)
+        if (frame.occluders.empty() ||
+            !segmentBlocked(cameras[c].centreInWorld(), p, frame.occluders, marker_radius_m))
+          seen.push_back(p);
+      views.push_back(viewOf(cameras[c], seen, o, hashKey(o.seed ^ 0x30b1e5ULL, static_cast<std::uint64_t>(s), c)));
+    }
+    out.centroids.push_back(std::move(views));
+    out.markers_in_world.push_back(frame.markers_in_world);
   }
   return out;
 }

@@ -53,4 +53,19 @@ std::vector<std::vector<std::vector<Eigen::Vector2d>>> synthesizeStaticViews(
     const std::vector<CameraModel>& cameras, const Subject& subject, int samples,
     const SyntheticViewOptions& options);
 
+struct SubjectViews {
+  std::vector<std::vector<std::vector<Eigen::Vector2d>>> centroids;  // [sample][camera][i]
+  std::vector<std::vector<Eigen::Vector3d>> markers_in_world;        // truth per sample
+};
+
+// A moving subject (the arm, the leg) sampled at t = i / rate_hz: per camera the
+// projected (noisy, merged) centroids of its markers, as for the static subject, except
+// that a marker hidden from the camera by the frame's occluders (the subject's flesh;
+// the last marker_radius_m of the line of sight ignored, as in spot_projection.h) is
+// not seen. visible_fraction, ghost_fraction and isolate_camera are ignored. Throws
+// std::invalid_argument when rate_hz <= 0, samples < 0 or marker_radius_m <= 0.
+SubjectViews synthesizeSubjectViews(const std::vector<CameraModel>& cameras, const Subject& subject,
+                                    int samples, double rate_hz, const SyntheticViewOptions& options,
+                                    double marker_radius_m = 0.007);
+
 }  // namespace mocap::sim

@@ -53,9 +53,18 @@ formats::CentroidTake obtainTake(bool sim, const SimRigChoice& rig, const std::s
   return formats::readCentroidTake(dir);
 }
 
-int reportError(const std::exception& e) {
-  std::cerr << "error: " << e.what() << "\n";
-  return 2;
+// Runs a command's body: a failed calibration exits 1, bad input 2, each with its message.
+template <typename Body>
+int guarded(Body&& body) {
+  try {
+    return body();
+  } catch (const CalibrationError& e) {
+    std::cerr << "calibration failed: " << e.what() << "\n";
+    return 1;
+  } catch (const std::exception& e) {
+    std::cerr << "error: " << e.what() << "\n";
+    return 2;
+  }
 }
 
 }  // namespace
@@ -184,7 +193,7 @@ std::string reportDirFor(const std::string& calibration_path) {
 }
 
 int runCalibrateIntrinsics(const IntrinsicsCommand& command) {
-  try {
+  return guarded([&] {
     const BoardSpec board = parseBoardSpec(command.board);
     if (command.camera.empty()) throw std::invalid_argument("--camera: expected a camera name");
     if (!command.force && std::filesystem::exists(command.out))
@@ -212,16 +221,11 @@ int runCalibrateIntrinsics(const IntrinsicsCommand& command) {
     formats::writeCalibrationFile(command.out, file, command.force);
     std::cout << "wrote " << command.out << "\n";
     return 0;
-  } catch (const CalibrationError& e) {
-    std::cerr << "calibration failed: " << e.what() << "\n";
-    return 1;
-  } catch (const std::exception& e) {
-    return reportError(e);
-  }
+  });
 }
 
 int runCalibrateMask(const MaskCommand& command) {
-  try {
+  return guarded([&] {
     if (!command.force && std::filesystem::exists(command.out))
       throw formats::CalibrationFileError(command.out + ": exists; refusing to overwrite it (choose another --out, or --force)");
     const formats::CentroidTake take =
@@ -234,13 +238,11 @@ int runCalibrateMask(const MaskCommand& command) {
     }
     std::cout << "wrote " << command.out << "\n";
     return 0;
-  } catch (const std::exception& e) {
-    return reportError(e);
-  }
+  });
 }
 
 int runCalibrateWand(const WandCommand& command) {
-  try {
+  return guarded([&] {
     WandCalibrationOptions options;
     options.wand.length_m = command.wand_mm / 1000.0;
     options.wand.middle_fraction = command.middle_fraction;
@@ -301,16 +303,11 @@ int runCalibrateWand(const WandCommand& command) {
               << " mm (" << result.frames_held_out << " held-out frames)\n";
     std::cout << "wrote " << command.out << "\n";
     return 0;
-  } catch (const CalibrationError& e) {
-    std::cerr << "calibration failed: " << e.what() << "\n";
-    return 1;
-  } catch (const std::exception& e) {
-    return reportError(e);
-  }
+  });
 }
 
 int runCalibrateFloor(const FloorCommand& command) {
-  try {
+  return guarded([&] {
     const std::string out = command.out.empty() ? command.calibration : command.out;
     if (!command.force && std::filesystem::exists(out))
       throw formats::CalibrationFileError(out + ": exists; refusing to overwrite it (give --out NEW, or --force)");
@@ -342,12 +339,7 @@ int runCalibrateFloor(const FloorCommand& command) {
               << " mm, arm error " << 1e3 * floor.arm_error_m << " mm, corner angle error " << floor.angle_error_deg
               << " deg\nwrote " << out << "\n";
     return 0;
-  } catch (const CalibrationError& e) {
-    std::cerr << "calibration failed: " << e.what() << "\n";
-    return 1;
-  } catch (const std::exception& e) {
-    return reportError(e);
-  }
+  });
 }
 
 }  // namespace mocap::apps

@@ -169,21 +169,15 @@ ArmScore scoreMarkers(const std::vector<std::vector<Eigen::Vector3d>>& reconstru
 // calibrated ones (linear, then refined through the full camera model).
 std::optional<Eigen::Vector3d> seenThrough(const std::vector<CameraModel>& calibrated,
                                            const std::vector<CameraModel>& truth, const Eigen::Vector3d& x_in_world) {
-  std::vector<Matrix34d> projections;
-  std::vector<Eigen::Vector2d> normalised, pixels;
+  std::vector<Eigen::Vector2d> pixels;
   std::vector<const CameraModel*> cameras;
   for (std::size_t c = 0; c < truth.size(); ++c) {
     Eigen::Vector2d px;
     if (!truth[c].project(x_in_world, &px) || !truth[c].inImage(px, 2.0)) continue;
-    projections.push_back(calibrated[c].camFromWorld().matrix().topRows<3>());
-    normalised.push_back(calibrated[c].pixelToNormalised(px));
     pixels.push_back(px);
     cameras.push_back(&calibrated[c]);
   }
-  if (cameras.size() < 2) return std::nullopt;
-  std::optional<Eigen::Vector3d> x = triangulateLinear(projections, normalised);
-  if (!x || !refinePoint(cameras, pixels, &*x)) return std::nullopt;
-  return x;
+  return triangulatePixels(cameras, pixels);
 }
 
 // Unit normal (towards +z) of the least-squares plane through the points.
@@ -224,37 +218,9 @@ double wandSdWithTrueCameras(const std::vector<WandFrame>& frames, const std::ve
         cams.push_back(&truth[v.first]);
         pixels.push_back(v.second[e == 0 ? 0 : 2]);
       }
-      for (int pass = 0; pass < 2; ++pass) {
-        if (cams.size() < 2) {
-          ok = false;
-          break;
-        }
-        std::vector<Matrix34d> projections;
-        std::vector<Eigen::Vector2d> normalised;
-        for (std::size_t i = 0; i < cams.size(); ++i) {
-          projections.push_back(cams[i]->camFromWorld().matrix().topRows<3>());
-          normalised.push_back(cams[i]->pixelToNormalised(pixels[i]));
-        }
-        std::optional<Eigen::Vector3d> x = triangulateLinear(projections, normalised, 0.5);
-        if (!x || !refinePoint(cams, pixels, &*x, refine)) {
-          ok = false;
-          break;
-        }
-        ends[e] = *x;
-        std::vector<const CameraModel*> keep_cams;
-        std::vector<Eigen::Vector2d> keep_pixels;
-        for (std::size_t i = 0; i < cams.size(); ++i) {
-          Eigen::Vector2d px;
-          if (cams[i]->project(*x, &px) && (px - pixels[i]).norm() <= threshold) {
-            keep_cams.push_back(cams[i]);
-            keep_pixels.push_back(pixels[i]);
-          }
-        }
-        if (keep_cams.size() == cams.size()) break;
-        if (pass == 1) ok = false;
-        cams = keep_cams;
-        pixels = keep_pixels;
-      }
+      const std::optional<Eigen::Vector3d> x = triangulatePixels(cams, pixels, threshold, refine);
+      if (x) ends[e] = *x;
+      else ok = false;
     }
     if (ok) lengths.push_back((ends[1] - ends[0]).norm());
   }

@@ -111,6 +111,38 @@ TEST(CalibrateCommands, MaskWandAndFloorCalibrateTheSimulatedRig) {
   EXPECT_EQ(formats::readCalibrationFile(dir + "/calibration.yaml.bak").world_frame, "camera");
 }
 
+TEST(CalibrateCommands, IntrinsicsFromOpenCvsChessboardPhotos) {
+  const std::string dir = freshDir("calibrate_intrinsics");
+  const std::string images = std::string(MOCAP_TEST_DATA_DIR) + "/chessboard/left*.jpg";
+  CommandResult r = mocap("calibrate intrinsics --images '" + images + "' --board chessboard:9x6:0.025 --camera left --out " +
+                          dir + "/left.yaml");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("13 of 13 images"), std::string::npos) << r.output;
+  const formats::RigCalibration lens = formats::readCalibrationFile(dir + "/left.yaml");
+  ASSERT_EQ(lens.cameras.size(), 1u);
+  EXPECT_EQ(lens.cameras[0].name, "left");
+  EXPECT_FALSE(lens.cameras[0].has_extrinsics);
+  EXPECT_NEAR(lens.cameras[0].intrinsics.fx, 536.0, 5.0);
+  EXPECT_LE(lens.cameras[0].intrinsics_rms_px, 0.45);
+  // A lens file is what `calibrate wand --intrinsics` reads; one for another image
+  // size is refused with both sizes named.
+  r = mocap("calibrate intrinsics --images '" + images + "' --board chessboard:9x6:0.025 --camera cam0 --out " +
+            dir + "/cam0.yaml");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = mocap("calibrate wand --backend sim --cameras 2 --seconds 5 --intrinsics '" + dir + "/cam*.yaml' --out " + dir +
+            "/c.yaml");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("640x480"), std::string::npos) << r.output;
+  // No image matches: the pattern is named.
+  r = mocap("calibrate intrinsics --images '" + dir + "/none*.png' --board chessboard:9x6:0.025 --out " + dir +
+            "/x.yaml");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("none*.png"), std::string::npos) << r.output;
+  r = mocap("calibrate intrinsics --images '" + images + "' --board chess:9x6 --out " + dir + "/x.yaml");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("chess:9x6"), std::string::npos) << r.output;
+}
+
 TEST(CalibrateCommands, BadInputIsNamed) {
   const std::string dir = freshDir("calibrate_bad_input");
   CommandResult r = mocap("calibrate wand --take " + dir + "/no-such-take --out " + dir + "/c.yaml");

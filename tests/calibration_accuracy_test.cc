@@ -102,21 +102,15 @@ double markerRms(const std::vector<std::vector<Eigen::Vector3d>>& reconstructed,
 // A true point's noise-free projections (true cameras) triangulated with `calibrated`.
 std::optional<Eigen::Vector3d> seenThrough(const std::vector<CameraModel>& calibrated,
                                            const std::vector<CameraModel>& truth, const Eigen::Vector3d& x_in_world) {
-  std::vector<Matrix34d> projections;
-  std::vector<Eigen::Vector2d> normalised, pixels;
+  std::vector<Eigen::Vector2d> pixels;
   std::vector<const CameraModel*> cameras;
   for (std::size_t c = 0; c < truth.size(); ++c) {
     Eigen::Vector2d px;
     if (!truth[c].project(x_in_world, &px) || !truth[c].inImage(px, 2.0)) continue;
-    projections.push_back(calibrated[c].camFromWorld().matrix().topRows<3>());
-    normalised.push_back(calibrated[c].pixelToNormalised(px));
     pixels.push_back(px);
     cameras.push_back(&calibrated[c]);
   }
-  if (cameras.size() < 2) return std::nullopt;
-  std::optional<Eigen::Vector3d> x = triangulateLinear(projections, normalised);
-  if (!x || !refinePoint(cameras, pixels, &*x)) return std::nullopt;
-  return x;
+  return triangulatePixels(cameras, pixels);
 }
 
 double angleDeg(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {

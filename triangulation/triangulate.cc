@@ -234,4 +234,36 @@ bool refinePoint(std::span<const CameraModel* const> cameras,
   return true;
 }
 
+std::optional<Eigen::Vector3d> triangulatePixels(std::span<const CameraModel* const> cameras,
+                                                 std::span<const Eigen::Vector2d> pixels, double max_residual_px,
+                                                 const PointRefinementOptions& options) {
+  std::vector<const CameraModel*> cams(cameras.begin(), cameras.end());
+  std::vector<Eigen::Vector2d> obs(pixels.begin(), pixels.end());
+  for (int pass = 0; pass < 2; ++pass) {
+    if (cams.size() < 2) return std::nullopt;
+    std::vector<Matrix34d> projections;
+    std::vector<Eigen::Vector2d> normalised;
+    for (std::size_t i = 0; i < cams.size(); ++i) {
+      projections.push_back(cams[i]->camFromWorld().matrix().topRows<3>());
+      normalised.push_back(cams[i]->pixelToNormalised(obs[i]));
+    }
+    std::optional<Eigen::Vector3d> x = triangulateLinear(projections, normalised, options.min_ray_angle_deg);
+    if (!x || !refinePoint(cams, obs, &*x, options)) return std::nullopt;
+    if (!(max_residual_px > 0)) return x;
+    std::vector<const CameraModel*> keep_cams;
+    std::vector<Eigen::Vector2d> keep_obs;
+    for (std::size_t i = 0; i < cams.size(); ++i) {
+      Eigen::Vector2d px;
+      if (cams[i]->project(*x, &px) && (px - obs[i]).norm() <= max_residual_px) {
+        keep_cams.push_back(cams[i]);
+        keep_obs.push_back(obs[i]);
+      }
+    }
+    if (keep_cams.size() == cams.size()) return x;
+    cams = std::move(keep_cams);
+    obs = std::move(keep_obs);
+  }
+  return std::nullopt;
+}
+
 }  // namespace mocap

@@ -85,4 +85,15 @@ bool refinePoint(std::span<const CameraModel* const> cameras,
                  const PointRefinementOptions& options = {},
                  PointRefinementSummary* summary = nullptr);
 
+// A point from distorted pixel observations (pixels[i] seen by *cameras[i]):
+// triangulateLinear on the undistorted observations, then refinePoint. With
+// max_residual_px > 0 the views whose reprojection error exceeds it are dropped and
+// the point is solved once more from the rest; nullopt when that leaves fewer than
+// two views, a view of the second solution still exceeds it, or a step fails. The
+// linear step uses options.min_ray_angle_deg too.
+std::optional<Eigen::Vector3d> triangulatePixels(std::span<const CameraModel* const> cameras,
+                                                 std::span<const Eigen::Vector2d> pixels,
+                                                 double max_residual_px = 0.0,
+                                                 const PointRefinementOptions& options = {});
+
 }  // namespace mocap

@@ -391,8 +391,7 @@ WandCalibrationResult calibrateWand(std::span<const WandFrame> frames,
   for (int c = 0; c < n_cameras; ++c)
     if (result.per_camera[c].frames_identified < options.min_shared_frames)
       throw CalibrationError(cameraLabel(initial, c) + ": the wand was identified in " +
-                             std::to_string(result.per_camera[c].frames_identified) +
-                             " frames together with another camera; at least " +
+                             std::to_string(result.per_camera[c].frames_identified) + " of its frames; at least " +
                              std::to_string(options.min_shared_frames) +
                              " are needed (is it pointed at the volume, masked, or is the wand spec wrong?)");
 
@@ -558,45 +557,16 @@ WandCalibrationResult calibrateWand(std::span<const WandFrame> frames,
     std::array<Eigen::Vector3d, 2> ends;
     bool ok = true;
     for (int e = 0; e < 2 && ok; ++e) {
-      const int m = e == 0 ? 0 : 2;
       std::vector<const CameraModel*> cams;
       std::vector<Eigen::Vector2d> pixels;
       for (const auto& v : f.views) {
         cams.push_back(&result.cameras[v.first]);
-        pixels.push_back(v.second[m]);
+        pixels.push_back(v.second[e == 0 ? 0 : 2]);
       }
-      // Up to two passes: drop views beyond the trimming threshold and solve again.
-      for (int pass = 0; pass < 2 && ok; ++pass) {
-        if (cams.size() < 2) {
-          ok = false;
-          break;
-        }
-        std::vector<Matrix34d> projections;
-        std::vector<Eigen::Vector2d> normalised;
-        for (std::size_t i = 0; i < cams.size(); ++i) {
-          projections.push_back(cams[i]->camFromWorld().matrix().topRows<3>());
-          normalised.push_back(cams[i]->pixelToNormalised(pixels[i]));
-        }
-        auto p = triangulateLinear(projections, normalised, 0.5);
-        if (!p || !refinePoint(cams, pixels, &*p, refine)) {
-          ok = false;
-          break;
-        }
-        std::vector<const CameraModel*> keep_cams;
-        std::vector<Eigen::Vector2d> keep_pixels;
-        for (std::size_t i = 0; i < cams.size(); ++i) {
-          Eigen::Vector2d px;
-          if (cams[i]->project(*p, &px) && (px - pixels[i]).norm() <= threshold) {
-            keep_cams.push_back(cams[i]);
-            keep_pixels.push_back(pixels[i]);
-          }
-        }
-        ends[e] = *p;
-        if (keep_cams.size() == cams.size()) break;
-        cams = keep_cams;
-        pixels = keep_pixels;
-        if (pass == 1) ok = false;  // still inconsistent after one trim
-      }
+      // Views beyond the trimming threshold are dropped once.
+      const std::optional<Eigen::Vector3d> x = triangulatePixels(cams, pixels, threshold, refine);
+      if (x) ends[e] = *x;
+      else ok = false;
     }
     if (ok) lengths.push_back((ends[1] - ends[0]).norm());
   }

@@ -81,7 +81,9 @@ ImageMask buildMask(std::span<const std::vector<MaskSample>> frames, const MaskB
     disc.centre_px = c.mean();
     double spread_px = 0.0;
     for (const Eigen::Vector2d& m : c.members) spread_px = std::max(spread_px, (m - disc.centre_px).norm());
-    disc.radius_px = spread_px + c.largest_blob_radius_px + options.margin_px;
+    // At least half a pixel, so a mask of point-like samples with no margin still
+    // covers its pixel (and calibration files, which need radius > 0, accept it).
+    disc.radius_px = std::max(0.5, spread_px + c.largest_blob_radius_px + options.margin_px);
     mask.discs.push_back(disc);
   }
   return mask;

@@ -12,7 +12,7 @@
 // of the camera's good frames is a static reflection (presence counts frames: two
 // centroids of one frame in one cluster are one sighting). Its disc is centred on the
 // mean centroid with radius = max distance of a member from the mean + the blob's own
-// radius (sqrt(area / pi), largest member) + margin_px. Centroids with a non-finite
+// radius (sqrt(area / pi), largest member) + margin_px, at least 0.5 px. Centroids with a non-finite
 // position are ignored; a non-finite or negative area counts as 0.
 #pragma once
 

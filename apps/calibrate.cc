@@ -246,8 +246,8 @@ int runCalibrateWand(const WandCommand& command) {
     WandCalibrationOptions options;
     options.wand.length_m = command.wand_mm / 1000.0;
     options.wand.middle_fraction = command.middle_fraction;
-    if (!setRefinement(command.refine, &options))
-      throw std::invalid_argument("--refine: expected none, focal, radial or all, got '" + command.refine + "'");
+    if (command.refine != "auto" && !setRefinement(command.refine, &options))
+      throw std::invalid_argument("--refine: expected auto, none, focal, radial or all, got '" + command.refine + "'");
     std::string error;
     if (!options.IsValid(&error)) throw std::invalid_argument("--wand-mm / --middle-fraction: " + error);
     if (!command.force && std::filesystem::exists(command.out))
@@ -257,12 +257,19 @@ int runCalibrateWand(const WandCommand& command) {
     // Lenses: from the intrinsics files, by camera name.
     std::map<std::string, Intrinsics> lenses;
     if (!command.intrinsics.empty()) {
-      for (const std::string& f : expandImageGlob(command.intrinsics))
+      std::vector<std::string> files;
+      try {
+        files = expandImageGlob(command.intrinsics);
+      } catch (const std::exception& e) {
+        throw std::invalid_argument("--intrinsics: " + std::string(e.what()));
+      }
+      for (const std::string& f : files)
         for (const formats::CameraCalibration& c : formats::readCalibrationFile(f).cameras) lenses[c.name] = c.intrinsics;
     }
     const formats::CentroidTake take =
         obtainTake(command.sim, command.rig, "wand", command.seconds, command.take, command.out, masks);
     std::vector<CameraModel> initial;
+    bool guessed_lens = false;
     for (const formats::TakeCamera& tc : take.info.cameras) {
       Intrinsics k;
       if (auto it = lenses.find(tc.name); it != lenses.end()) {
@@ -279,12 +286,17 @@ int runCalibrateWand(const WandCommand& command) {
         k.fx = k.fy = command.focal_px > 0 ? command.focal_px : sim::RingRigOptions{}.focal_length_px;
         k.cx = 0.5 * (tc.width - 1);
         k.cy = 0.5 * (tc.height - 1);
+        guessed_lens = true;
       } else {
         throw std::invalid_argument(tc.name + ": no intrinsics (give --intrinsics with a file naming " + tc.name +
                                     ", or --focal-px as a starting guess)");
       }
       initial.emplace_back(tc.name, k, Eigen::Isometry3d::Identity());
     }
+    // auto: a lens from a board calibration keeps its tangential terms and k3 (the
+    // board pins them down better than a wand); a guessed lens has none, so all of it
+    // is refined.
+    if (command.refine == "auto") setRefinement(guessed_lens ? "all" : "radial", &options);
     const std::vector<WandFrame> frames = wandFramesFromTake(take, command.sim ? std::vector<formats::CameraMask>{} : masks);
     const WandCalibrationResult result = calibrateWand(frames, initial, options);
     const formats::RigCalibration calibration = rigCalibrationFrom(result, take, masks, options.wand.length_m);

@@ -76,7 +76,9 @@ struct WandCommand {
   std::string intrinsics;  // glob of calibration files with the cameras' lenses
   std::string masks;       // masks.yaml, optional
   double focal_px = 0.0;   // starting focal length for cameras without intrinsics (0 = none)
-  std::string refine = "radial";  // none | focal | radial | all
+  // auto (radial with board lenses, all when a lens is only a guess) | none | focal
+  // (f) | radial (f, principal point, k1, k2) | all (also p1, p2, k3)
+  std::string refine = "auto";
   std::string out = "calibration.yaml";
   bool force = false;
 };

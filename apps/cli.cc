@@ -277,7 +277,7 @@ int runCli(int argc, char** argv) {
   wand_cmd->add_option("--intrinsics", wand.intrinsics, "Lens calibrations (glob, e.g. 'cam*.yaml')");
   wand_cmd->add_option("--masks", wand.masks, "Mask file of mocap calibrate mask");
   wand_cmd->add_option("--focal-px", wand.focal_px, "Starting focal length for cameras without intrinsics");
-  wand_cmd->add_option("--refine", wand.refine, "Intrinsics refined: none | focal | radial | all")->capture_default_str();
+  wand_cmd->add_option("--refine", wand.refine, "Intrinsics refined: auto | none | focal | radial | all")->capture_default_str();
   wand_cmd->add_option("--out", wand.out, "Calibration file (YAML)")->capture_default_str();
   wand_cmd->add_flag("--force", wand.force, "Replace an existing output file");
   FloorCommand floor;

@@ -73,7 +73,7 @@ TEST(CalibrateCommands, MaskWandAndFloorCalibrateTheSimulatedRig) {
   EXPECT_NE(r.output.find("refusing to overwrite"), std::string::npos) << r.output;
 
   // 2. Wand: 20 s at 60 fps, from the nominal lens.
-  r = mocap("calibrate wand" + sim + " --seconds 20 --refine all --masks " + dir + "/masks.yaml --out " + dir +
+  r = mocap("calibrate wand" + sim + " --seconds 20 --masks " + dir + "/masks.yaml --out " + dir +
             "/calibration.yaml");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_TRUE(std::filesystem::exists(dir + "/wand-take/take.json")) << r.output;

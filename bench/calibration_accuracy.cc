@@ -103,26 +103,6 @@ double angleDeg(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
   return std::atan2(a.cross(b).norm(), a.dot(b)) * 180.0 / std::numbers::pi;
 }
 
-std::vector<CameraModel> perturbedStart(const std::vector<CameraModel>& truth) {
-  std::vector<CameraModel> init;
-  const double up = 1.0 + kIntrinsicError, down = 1.0 - kIntrinsicError;
-  for (const CameraModel& c : truth) {
-    Intrinsics k = c.intrinsics();
-    k.fx *= up;
-    k.fy *= up;
-    k.cx *= up;
-    k.cy *= down;
-    k.distortion.k1 *= down;
-    k.distortion.k2 *= up;
-    // Not refined by default (refine_tangential_k3 = false): they stay 5% off.
-    k.distortion.p1 *= up;
-    k.distortion.p2 *= down;
-    k.distortion.k3 *= up;
-    init.emplace_back(c.name(), k, Eigen::Isometry3d::Identity());
-  }
-  return init;
-}
-
 std::vector<std::vector<Eigen::Vector3d>> reconstructFrames(
     const std::vector<CameraModel>& cameras, const std::vector<std::vector<std::vector<Eigen::Vector2d>>>& views) {
   Reconstructor reconstructor(cameras);
@@ -162,22 +142,6 @@ ArmScore scoreMarkers(const std::vector<std::vector<Eigen::Vector3d>>& reconstru
   }
   if (s.matched) s.rms_mm = 1e3 * std::sqrt(sq / s.matched);
   return s;
-}
-
-// Where a calibration puts a true point: its noise-free projections through the true
-// cameras (those that see it at least 2 px inside the image), triangulated with the
-// calibrated ones (linear, then refined through the full camera model).
-std::optional<Eigen::Vector3d> seenThrough(const std::vector<CameraModel>& calibrated,
-                                           const std::vector<CameraModel>& truth, const Eigen::Vector3d& x_in_world) {
-  std::vector<Eigen::Vector2d> pixels;
-  std::vector<const CameraModel*> cameras;
-  for (std::size_t c = 0; c < truth.size(); ++c) {
-    Eigen::Vector2d px;
-    if (!truth[c].project(x_in_world, &px) || !truth[c].inImage(px, 2.0)) continue;
-    pixels.push_back(px);
-    cameras.push_back(&calibrated[c]);
-  }
-  return triangulatePixels(cameras, pixels);
 }
 
 // Unit normal (towards +z) of the least-squares plane through the points.
@@ -290,18 +254,18 @@ SeedScene makeScene(int seed) {
 // should reconstruct at (0, 0, 0), the true marker centres in a plane normal to z, and
 // true floor points at z = 0.
 void measureFloor(const std::vector<CameraModel>& floor_cameras, const SeedScene& scene, FloorError* e) {
-  if (auto origin = seenThrough(floor_cameras, scene.truth, scene.world_from_lframe.translation()))
+  if (auto origin = sim::triangulateThrough(floor_cameras, scene.truth, scene.world_from_lframe.translation()))
     e->origin_mm = 1e3 * origin->norm();
   std::vector<Eigen::Vector3d> centres;
   for (const Eigen::Vector3d& m : scene.lframe_markers_in_world)
-    if (auto x = seenThrough(floor_cameras, scene.truth, m)) centres.push_back(*x);
+    if (auto x = sim::triangulateThrough(floor_cameras, scene.truth, m)) centres.push_back(*x);
   if (centres.size() == scene.lframe_markers_in_world.size())
     e->tilt_deg = angleDeg(planeNormal(centres), Eigen::Vector3d::UnitZ());
   std::vector<Eigen::Vector3d> grid;
   double height = 0;
   for (double x = -1.2; x <= 1.21; x += 0.6)
     for (double y = -1.2; y <= 1.21; y += 0.6)
-      if (auto p = seenThrough(floor_cameras, scene.truth, scene.world_from_lframe * Eigen::Vector3d(x, y, 0))) {
+      if (auto p = sim::triangulateThrough(floor_cameras, scene.truth, scene.world_from_lframe * Eigen::Vector3d(x, y, 0))) {
         grid.push_back(*p);
         height = std::max(height, std::abs(p->z()));
       }
@@ -327,7 +291,7 @@ double centreMaxMm(const SeedScene& scene, int seed, double noise_px, std::uint6
   vo.noise_px = noise_px;
   vo.seed = view_seed;
   const sim::WandSamples samples = sim::synthesizeWandSamples(scene.truth, *wand, kWaveSamples, kRateHz, vo);
-  std::vector<CameraModel> start = perturbedStart(scene.truth);
+  std::vector<CameraModel> start = sim::perturbedLenses(scene.truth, kIntrinsicError);
   WandCalibrationOptions options;
   if (focal_known) {
     options.refine_focal = false;
@@ -375,7 +339,7 @@ Run runCase(const Case& c, int seed, const SeedScene& scene) {
   const sim::WandSamples samples = sim::synthesizeWandSamples(scene.truth, *wand, kWaveSamples, kRateHz, vo);
   const auto start = std::chrono::steady_clock::now();
   try {
-    run.result = calibrateWand(samples.frames, perturbedStart(scene.truth));
+    run.result = calibrateWand(samples.frames, sim::perturbedLenses(scene.truth, kIntrinsicError));
   } catch (const CalibrationError& e) {
     run.error = e.what();
     return run;

@@ -42,19 +42,7 @@ const Take& take() {
     sim::SyntheticViewOptions vo;
     vo.noise_px = 0.1;
     out.frames = sim::synthesizeWandSamples(truth, *wand, 5000, 30.0, vo).frames;
-    for (const CameraModel& c : truth) {
-      Intrinsics k = c.intrinsics();
-      k.fx *= 1.05;
-      k.fy *= 1.05;
-      k.cx *= 1.05;
-      k.cy *= 0.95;
-      k.distortion.k1 *= 0.95;
-      k.distortion.k2 *= 1.05;
-      k.distortion.p1 *= 1.05;  // held by the default options
-      k.distortion.p2 *= 0.95;
-      k.distortion.k3 *= 1.05;
-      out.start.emplace_back(c.name(), k, Eigen::Isometry3d::Identity());
-    }
+    out.start = sim::perturbedLenses(truth, 0.05);  // p1, p2, k3 are held by the default options
     return out;
   }();
   return t;

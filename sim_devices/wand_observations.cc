@@ -2,6 +2,8 @@
 
 #include <stdexcept>
 
+#include "triangulation/triangulate.h"
+
 #include "sim_devices/occluder.h"
 
 #include "sim_devices/subject_kinematics.h"
@@ -123,6 +125,39 @@ SubjectViews synthesizeSubjectViews(const std::vector<CameraModel>& cameras, con
     out.markers_in_world.push_back(frame.markers_in_world);
   }
   return out;
+}
+
+std::vector<CameraModel> perturbedLenses(const std::vector<CameraModel>& truth, double fraction) {
+  const double up = 1.0 + fraction, down = 1.0 - fraction;
+  std::vector<CameraModel> out;
+  for (const CameraModel& c : truth) {
+    Intrinsics k = c.intrinsics();
+    k.fx *= up;
+    k.fy *= up;
+    k.cx *= up;
+    k.cy *= down;
+    k.distortion.k1 *= down;
+    k.distortion.k2 *= up;
+    k.distortion.p1 *= up;
+    k.distortion.p2 *= down;
+    k.distortion.k3 *= up;
+    out.emplace_back(c.name(), k, Eigen::Isometry3d::Identity());
+  }
+  return out;
+}
+
+std::optional<Eigen::Vector3d> triangulateThrough(const std::vector<CameraModel>& calibrated,
+                                                  const std::vector<CameraModel>& truth,
+                                                  const Eigen::Vector3d& x_in_world) {
+  std::vector<Eigen::Vector2d> pixels;
+  std::vector<const CameraModel*> cameras;
+  for (std::size_t c = 0; c < truth.size(); ++c) {
+    Eigen::Vector2d px;
+    if (!truth[c].project(x_in_world, &px) || !truth[c].inImage(px, 2.0)) continue;
+    pixels.push_back(px);
+    cameras.push_back(&calibrated[c]);
+  }
+  return triangulatePixels(cameras, pixels);
 }
 
 }  // namespace mocap::sim

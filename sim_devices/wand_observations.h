@@ -19,6 +19,7 @@
 #include <Eigen/Core>
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <vector>
 
 #include "sim_devices/subject.h"
@@ -67,5 +68,16 @@ struct SubjectViews {
 SubjectViews synthesizeSubjectViews(const std::vector<CameraModel>& cameras, const Subject& subject,
                                     int samples, double rate_hz, const SyntheticViewOptions& options,
                                     double marker_radius_m = 0.007);
+
+// The calibration study's starting lenses: every camera's fx, fy, cx, k2, p1 and k3
+// times (1 + fraction), cy, k1 and p2 times (1 - fraction); extrinsics identity (unknown).
+std::vector<CameraModel> perturbedLenses(const std::vector<CameraModel>& truth, double fraction);
+
+// Where a calibration puts a true point: its noise-free projections through the true
+// cameras (those that see it at least 2 px inside the image), triangulated with the
+// calibrated cameras of the same index (linear, then refined through the full model).
+std::optional<Eigen::Vector3d> triangulateThrough(const std::vector<CameraModel>& calibrated,
+                                                  const std::vector<CameraModel>& truth,
+                                                  const Eigen::Vector3d& x_in_world);
 
 }  // namespace mocap::sim

@@ -34,29 +34,10 @@ std::vector<CameraModel> trueRig() {
   return sim::makeRingRig(ro);
 }
 
-// Every intrinsic 5% off; p1, p2 and k3 are held by the default options and stay so.
-std::vector<CameraModel> perturbedStart(const std::vector<CameraModel>& truth) {
-  std::vector<CameraModel> init;
-  for (const CameraModel& c : truth) {
-    Intrinsics k = c.intrinsics();
-    k.fx *= 1.05;
-    k.fy *= 1.05;
-    k.cx *= 1.05;
-    k.cy *= 0.95;
-    k.distortion.k1 *= 0.95;
-    k.distortion.k2 *= 1.05;
-    k.distortion.p1 *= 1.05;
-    k.distortion.p2 *= 0.95;
-    k.distortion.k3 *= 1.05;
-    init.emplace_back(c.name(), k, Eigen::Isometry3d::Identity());
-  }
-  return init;
-}
-
 WandCalibrationResult calibrate(const std::vector<CameraModel>& truth, const sim::SyntheticViewOptions& vo) {
   const auto wand = sim::makeWand(sim::SubjectOptions{});
   const sim::WandSamples samples = sim::synthesizeWandSamples(truth, *wand, 2223, 30.0, vo);
-  return calibrateWand(samples.frames, perturbedStart(truth));
+  return calibrateWand(samples.frames, sim::perturbedLenses(truth, 0.05));
 }
 
 double expectedRms(const WandCalibrationResult& r) {
@@ -99,20 +80,6 @@ double markerRms(const std::vector<std::vector<Eigen::Vector3d>>& reconstructed,
   return *matched ? std::sqrt(sq / *matched) : INFINITY;
 }
 
-// A true point's noise-free projections (true cameras) triangulated with `calibrated`.
-std::optional<Eigen::Vector3d> seenThrough(const std::vector<CameraModel>& calibrated,
-                                           const std::vector<CameraModel>& truth, const Eigen::Vector3d& x_in_world) {
-  std::vector<Eigen::Vector2d> pixels;
-  std::vector<const CameraModel*> cameras;
-  for (std::size_t c = 0; c < truth.size(); ++c) {
-    Eigen::Vector2d px;
-    if (!truth[c].project(x_in_world, &px) || !truth[c].inImage(px, 2.0)) continue;
-    pixels.push_back(px);
-    cameras.push_back(&calibrated[c]);
-  }
-  return triangulatePixels(cameras, pixels);
-}
-
 double angleDeg(const Eigen::Vector3d& a, const Eigen::Vector3d& b) {
   return std::atan2(a.cross(b).norm(), a.dot(b)) * 180.0 / std::numbers::pi;
 }
@@ -149,12 +116,12 @@ TEST(CalibrationAccuracy, MainCaseMeetsIssueTargets) {
   // L-frame origin at (0, 0, 0) and its marker centres in a plane normal to z.
   const FloorResult floor = estimateFloor(reconstructFrames(r.cameras, lframe_views));
   const std::vector<CameraModel> floor_cameras = applyFloor(r.cameras, floor.floor_from_world);
-  const std::optional<Eigen::Vector3d> origin = seenThrough(floor_cameras, truth, world_from_lframe.translation());
+  const std::optional<Eigen::Vector3d> origin = sim::triangulateThrough(floor_cameras, truth, world_from_lframe.translation());
   ASSERT_TRUE(origin.has_value());
   EXPECT_LE(origin->norm(), 0.5e-3);
   std::vector<Eigen::Vector3d> centres;
   for (const Eigen::Vector3d& m : lframe->sample(0.0).markers_in_world) {
-    const std::optional<Eigen::Vector3d> x = seenThrough(floor_cameras, truth, m);
+    const std::optional<Eigen::Vector3d> x = sim::triangulateThrough(floor_cameras, truth, m);
     ASSERT_TRUE(x.has_value());
     centres.push_back(*x);
   }

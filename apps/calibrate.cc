@@ -32,7 +32,11 @@ formats::CentroidTake obtainTake(bool sim, const SimRigChoice& rig, const std::s
                                  const std::vector<formats::CameraMask>& masks) {
   if (!sim) {
     if (take_arg.empty()) throw std::invalid_argument("--take: required (or --backend sim to record one)");
-    return formats::readCentroidTake(take_arg);
+    formats::CentroidTake take = formats::readCentroidTake(take_arg);
+    if (take.truncated_tail)
+      std::cerr << "warning: " << take_arg << "/centroids.bin ends in a partial record (the take was cut short); the "
+                << take.records.size() << " complete records before it are used\n";
+    return take;
   }
   const std::string parent = std::filesystem::path(out_path).parent_path().string();
   const std::string dir = take_arg.empty() ? freshTakeDir(parent.empty() ? "." : parent, kind) : take_arg;

@@ -2,6 +2,8 @@
 // runs them: each records its take from the simulated cameras, then calibrates; the
 // results are compared with the simulator's truth.
 #include <gtest/gtest.h>
+
+#include "tests/mocap_command.h"
 #include <sys/wait.h>
 
 #include <array>
@@ -20,21 +22,8 @@
 namespace mocap {
 namespace {
 
-struct CommandResult {
-  int exit_code;
-  std::string output;
-};
-
-CommandResult mocap(const std::string& args) {
-  const std::string command = std::string(MOCAP_BINARY_DIR) + "/mocap " + args + " 2>&1";
-  FILE* pipe = popen(command.c_str(), "r");
-  if (!pipe) return {-1, ""};
-  std::string output;
-  std::array<char, 4096> buffer;
-  while (std::fgets(buffer.data(), buffer.size(), pipe)) output += buffer.data();
-  const int status = pclose(pipe);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
-}
+using cli_test::CommandResult;
+using cli_test::mocap;
 
 std::string freshDir(const std::string& name) {
   const std::filesystem::path p = std::filesystem::path(MOCAP_BINARY_DIR) / "test-output" / name;

@@ -1,6 +1,8 @@
 // The `mocap` command line as a user meets it: exit codes and messages.
 #include <gtest/gtest.h>
 
+#include "tests/mocap_command.h"
+
 #include <array>
 #include <cstdio>
 #include <string>
@@ -8,21 +10,8 @@
 
 namespace {
 
-struct CommandResult {
-  int exit_code;
-  std::string output;
-};
-
-CommandResult mocap(const std::string& args) {
-  const std::string command = std::string(MOCAP_BINARY_DIR) + "/mocap " + args + " 2>&1";
-  FILE* pipe = popen(command.c_str(), "r");
-  if (!pipe) return {-1, ""};
-  std::string output;
-  std::array<char, 4096> buffer;
-  while (std::fgets(buffer.data(), buffer.size(), pipe)) output += buffer.data();
-  const int status = pclose(pipe);
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
-}
+using mocap::cli_test::CommandResult;
+using mocap::cli_test::mocap;
 
 TEST(MocapCli, OneCameraSaysWhyTwoAreNeeded) {
   const CommandResult r = mocap("demo --cameras 1");

@@ -22,8 +22,23 @@ const formats::CameraMask* maskFor(const std::vector<formats::CameraMask>& masks
   return nullptr;
 }
 
-bool masked(const formats::CameraMask* mask, double x, double y) {
-  return mask && mask->mask.masks(Eigen::Vector2d(x, y));
+// Calls visit(camera, centroid) for every centroid of every camera in each frame set
+// of the take that its camera's mask (by name; none when absent) leaves; end_set()
+// after each set. Masks are idempotent, so a take recorded with them may be masked again.
+template <typename Visit, typename EndSet>
+void forEachMaskedSet(const formats::CentroidTake& take, const std::vector<formats::CameraMask>& masks, Visit&& visit,
+                      EndSet&& end_set) {
+  const std::size_t n = take.info.cameras.size();
+  std::vector<const formats::CameraMask*> mask_of(n);
+  for (std::size_t c = 0; c < n; ++c) mask_of[c] = maskFor(masks, take.info.cameras[c].name);
+  for (const formats::TriggerSet& set : formats::groupByTrigger(take)) {
+    for (std::size_t c = 0; c < n; ++c) {
+      if (set.record_of_camera[c] < 0) continue;
+      for (const formats::RecordedCentroid& p : take.records[static_cast<std::size_t>(set.record_of_camera[c])].centroids)
+        if (!mask_of[c] || !mask_of[c]->mask.masks(Eigen::Vector2d(p.x_px, p.y_px))) visit(c, p);
+    }
+    end_set(set);
+  }
 }
 
 // The take to calibrate from: recorded from the simulated rig first when asked.
@@ -99,21 +114,16 @@ std::vector<formats::CameraMask> masksFromTake(const formats::CentroidTake& take
 
 std::vector<WandFrame> wandFramesFromTake(const formats::CentroidTake& take,
                                           const std::vector<formats::CameraMask>& masks) {
-  const std::size_t n = take.info.cameras.size();
-  std::vector<const formats::CameraMask*> mask_of(n);
-  for (std::size_t c = 0; c < n; ++c) mask_of[c] = maskFor(masks, take.info.cameras[c].name);
   std::vector<WandFrame> frames;
-  for (const formats::TriggerSet& set : formats::groupByTrigger(take)) {
-    WandFrame f;
-    f.trigger_sequence = set.trigger_sequence;
-    f.centroids.resize(n);
-    for (std::size_t c = 0; c < n; ++c) {
-      if (set.record_of_camera[c] < 0) continue;
-      for (const formats::RecordedCentroid& p : take.records[static_cast<std::size_t>(set.record_of_camera[c])].centroids)
-        if (!masked(mask_of[c], p.x_px, p.y_px)) f.centroids[c].emplace_back(p.x_px, p.y_px);
-    }
-    frames.push_back(std::move(f));
-  }
+  WandFrame f;
+  f.centroids.resize(take.info.cameras.size());
+  forEachMaskedSet(
+      take, masks, [&](std::size_t c, const formats::RecordedCentroid& p) { f.centroids[c].emplace_back(p.x_px, p.y_px); },
+      [&](const formats::TriggerSet& set) {
+        f.trigger_sequence = set.trigger_sequence;
+        frames.push_back(f);
+        for (auto& list : f.centroids) list.clear();
+      });
   return frames;
 }
 
@@ -129,23 +139,20 @@ std::vector<std::vector<Eigen::Vector3d>> reconstructTake(const formats::Centroi
   options.marker_diameter_m = marker_diameter_m;
   options.epipolar_tolerance_px = 1.0;
   Reconstructor reconstructor(cameras, options);
-  std::vector<const formats::CameraMask*> mask_of(n);
-  for (std::size_t c = 0; c < n; ++c) mask_of[c] = maskFor(masks, take.info.cameras[c].name);
   std::vector<std::vector<Centroid2D>> centroids(n);
   std::vector<Marker3D> markers;
   std::vector<std::vector<Eigen::Vector3d>> out;
-  for (const formats::TriggerSet& set : formats::groupByTrigger(take)) {
-    for (std::size_t c = 0; c < n; ++c) {
-      centroids[c].clear();
-      if (set.record_of_camera[c] < 0) continue;
-      for (const formats::RecordedCentroid& p : take.records[static_cast<std::size_t>(set.record_of_camera[c])].centroids)
-        if (!masked(mask_of[c], p.x_px, p.y_px))
-          centroids[c].push_back({Eigen::Vector2d(p.x_px, p.y_px), 2.0 * std::sqrt(p.area_px / M_PI)});
-    }
-    reconstructor.reconstruct(centroids, &markers);
-    auto& points = out.emplace_back();
-    for (const Marker3D& m : markers) points.push_back(m.position_in_world);
-  }
+  forEachMaskedSet(
+      take, masks,
+      [&](std::size_t c, const formats::RecordedCentroid& p) {
+        centroids[c].push_back({Eigen::Vector2d(p.x_px, p.y_px), 2.0 * std::sqrt(p.area_px / M_PI)});
+      },
+      [&](const formats::TriggerSet&) {
+        reconstructor.reconstruct(centroids, &markers);
+        auto& points = out.emplace_back();
+        for (const Marker3D& m : markers) points.push_back(m.position_in_world);
+        for (auto& list : centroids) list.clear();
+      });
   return out;
 }
 
@@ -172,6 +179,16 @@ void applyFloorTo(formats::RigCalibration* calibration, const FloorResult& floor
   const Eigen::Isometry3d world_from_floor = floor.floor_from_world.inverse();
   for (formats::CameraCalibration& c : calibration->cameras) c.cam_from_world = c.cam_from_world * world_from_floor;
   calibration->world_frame = "floor";
+}
+
+Intrinsics nominalLens(int width, int height, double focal_px) {
+  Intrinsics k;
+  k.width = width;
+  k.height = height;
+  k.fx = k.fy = focal_px;
+  k.cx = 0.5 * (width - 1);
+  k.cy = 0.5 * (height - 1);
+  return k;
 }
 
 bool setRefinement(const std::string& refine, WandCalibrationOptions* o) {
@@ -285,11 +302,8 @@ int runCalibrateWand(const WandCommand& command) {
       } else if (command.focal_px > 0 || command.sim) {
         // A starting lens only: the adjustment refines it. The simulator's nominal
         // lens when nothing better is known.
-        k.width = tc.width;
-        k.height = tc.height;
-        k.fx = k.fy = command.focal_px > 0 ? command.focal_px : sim::RingRigOptions{}.focal_length_px;
-        k.cx = 0.5 * (tc.width - 1);
-        k.cy = 0.5 * (tc.height - 1);
+        k = nominalLens(tc.width, tc.height,
+                        command.focal_px > 0 ? command.focal_px : sim::RingRigOptions{}.focal_length_px);
         guessed_lens = true;
       } else {
         throw std::invalid_argument(tc.name + ": no intrinsics (give --intrinsics with a file naming " + tc.name +
@@ -301,7 +315,7 @@ int runCalibrateWand(const WandCommand& command) {
     // board pins them down better than a wand); a guessed lens has none, so all of it
     // is refined.
     if (command.refine == "auto") setRefinement(guessed_lens ? "all" : "radial", &options);
-    const std::vector<WandFrame> frames = wandFramesFromTake(take, command.sim ? std::vector<formats::CameraMask>{} : masks);
+    const std::vector<WandFrame> frames = wandFramesFromTake(take, masks);
     const WandCalibrationResult result = calibrateWand(frames, initial, options);
     const formats::RigCalibration calibration = rigCalibrationFrom(result, take, masks, options.wand.length_m);
     formats::writeCalibrationFile(command.out, calibration, command.force);
@@ -341,7 +355,7 @@ int runCalibrateFloor(const FloorCommand& command) {
     }
     LFrameSpec spec;
     spec.marker_diameter_m = command.marker_mm / 1000.0;
-    const auto points = reconstructTake(take, cameras, command.sim ? std::vector<formats::CameraMask>{} : masks,
+    const auto points = reconstructTake(take, cameras, masks,
                                         spec.marker_diameter_m);
     const FloorResult floor = estimateFloor(points, spec);
     applyFloorTo(&calibration, floor);

@@ -110,6 +110,10 @@ int runCalibrateIntrinsics(const IntrinsicsCommand& command);
 // Where the report of calibration file PATH goes: PATH's folder / STEM-report.
 std::string reportDirFor(const std::string& calibration_path);
 
+// A starting lens when nothing better is known: square pixels, the principal point at
+// the image centre, no distortion (the wand adjustment then refines all of it).
+Intrinsics nominalLens(int width, int height, double focal_px);
+
 // Applies the `refine` option of the wand command to the adjustment's options.
 // Returns false for an unknown value.
 bool setRefinement(const std::string& refine, WandCalibrationOptions* options);

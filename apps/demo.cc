@@ -57,7 +57,8 @@ RigCalibrationRun calibrateSimulatedRig(const sim::SimRigOptions& capture_option
   sim::SimRigOptions rig_options = capture_options;
   rig_options.faults = {};
   rig_options.trigger_rate_hz = options.calibration_fps;
-  rig_options.subject = {};
+  rig_options.subject = {};  // the calibration objects are rigid: no artefact, no noise
+  rig_options.subject.marker_diameter_m = capture_options.subject.marker_diameter_m;
   const std::filesystem::path takes = std::filesystem::path(options.out_dir) / "takes";
   std::filesystem::remove_all(takes);
   std::filesystem::create_directories(takes);
@@ -76,13 +77,8 @@ RigCalibrationRun calibrateSimulatedRig(const sim::SimRigOptions& capture_option
   for (const formats::TakeCamera& tc : wand_take.info.cameras) {
     // The simulator's nominal lens as the starting point (no board calibration):
     // the adjustment refines focal length, principal point and all distortion.
-    Intrinsics k;
-    k.width = tc.width;
-    k.height = tc.height;
-    k.fx = k.fy = rig_options.rig.focal_length_px;
-    k.cx = 0.5 * (tc.width - 1);
-    k.cy = 0.5 * (tc.height - 1);
-    initial.emplace_back(tc.name, k, Eigen::Isometry3d::Identity());
+    initial.emplace_back(tc.name, nominalLens(tc.width, tc.height, rig_options.rig.focal_length_px),
+                         Eigen::Isometry3d::Identity());
   }
   WandCalibrationOptions wand_options;
   setRefinement("all", &wand_options);
@@ -91,8 +87,10 @@ RigCalibrationRun calibrateSimulatedRig(const sim::SimRigOptions& capture_option
 
   recordSimTake(rig_options, "floor", 2.0, (takes / "floor").string(), run.masks);
   const formats::CentroidTake floor_take = formats::readCentroidTake((takes / "floor").string());
-  const FloorResult floor = estimateFloor(
-      reconstructTake(floor_take, calibration.models(), {}, capture_options.subject.marker_diameter_m), LFrameSpec{});
+  LFrameSpec lframe;
+  lframe.marker_diameter_m = capture_options.subject.marker_diameter_m;
+  const FloorResult floor =
+      estimateFloor(reconstructTake(floor_take, calibration.models(), {}, lframe.marker_diameter_m), lframe);
   applyFloorTo(&calibration, floor);
   formats::writeCalibrationFile((std::filesystem::path(options.out_dir) / "calibration.yaml").string(), calibration,
                                 true);

@@ -1,1 +1,1 @@
-mocap_library(mocap_acquisition LINKS mocap_drivers Eigen3::Eigen Threads::Threads)
+mocap_library(mocap_acquisition LINKS mocap_drivers Eigen3::Eigen Threads::Threads spdlog::spdlog)

@@ -33,6 +33,7 @@ double hashGaussian(std::uint64_t seed, std::uint64_t a, std::uint64_t b, std::u
 constexpr std::uint64_t kSaltDrop = 0x64726f70;
 constexpr std::uint64_t kSaltJitter = 0x6a6974;
 constexpr std::uint64_t kSaltClock = 0x636c6f63;
+constexpr std::uint64_t kSaltGlitch = 0x676c6974;
 
 }  // namespace
 
@@ -44,6 +45,11 @@ bool FaultOptions::IsValid(std::string* error) const {
   }
   if (!(timestamp_jitter_ns >= 0.0)) {
     *error = "faults.timestamp_jitter_ns: expected >= 0";
+    return false;
+  }
+  if (!(timestamp_glitch_probability >= 0.0 && timestamp_glitch_probability < 1.0)) {
+    *error = "faults.timestamp_glitch_probability: expected a probability in [0, 1), got " +
+             std::to_string(timestamp_glitch_probability);
     return false;
   }
   for (const CameraOutage& o : outages) {
@@ -139,7 +145,26 @@ std::int64_t SimRig::deviceTimestampNs(int camera, double rig_time_s, std::uint6
   double ns = rig_time_s * 1e9 * (1.0 + drift_[c]);
   if (options_.faults.timestamp_jitter_ns > 0)
     ns += options_.faults.timestamp_jitter_ns * hashGaussian(options_.seed, c, frame, kSaltJitter);
-  return offset_ns_[c] + static_cast<std::int64_t>(std::llround(ns));
+  return offset_ns_[c] + static_cast<std::int64_t>(std::llround(ns)) + timestampGlitchNs(camera, frame);
+}
+
+double SimRig::rigTimeOfDevice(int camera, std::int64_t device_ns) const {
+  const auto c = static_cast<std::size_t>(camera);
+  return static_cast<double>(device_ns - offset_ns_[c]) / (1e9 * (1.0 + drift_[c]));
+}
+
+std::int64_t SimRig::timestampGlitchNs(int camera, std::uint64_t frame) const {
+  const double p = options_.faults.timestamp_glitch_probability;
+  const auto c = static_cast<std::uint64_t>(camera);
+  if (!(p > 0) || hashUniform(options_.seed, c, frame, kSaltGlitch) >= p) return 0;
+  const double u = hashUniform(options_.seed, c, frame, kSaltGlitch + 1);
+  const double magnitude_s = 0.5 + 4.5 * hashUniform(options_.seed, c, frame, kSaltGlitch + 2);
+  return static_cast<std::int64_t>(std::llround((u < 0.5 ? -1.0 : 1.0) * magnitude_s * 1e9));
+}
+
+std::chrono::steady_clock::time_point SimRig::realtimeEpoch() const {
+  std::call_once(epoch_once_, [this] { epoch_ = std::chrono::steady_clock::now(); });
+  return epoch_;
 }
 
 bool SimRig::cameraOnline(int camera, double rig_time_s) const {
@@ -244,11 +269,20 @@ class SimCamera final : public drivers::Camera {
   void run() {
     const SimRigOptions& rig_options = rig_->options();
     const bool realtime = rig_options.pacing == Pacing::Realtime;
-    const auto epoch = std::chrono::steady_clock::now();
+    const auto epoch = realtime ? rig_->realtimeEpoch() : std::chrono::steady_clock::now();
     const double rate = config_.frame_rate_hz;
     // Free run: the camera's own phase and rate error.
     const double phase_s = hashUniform(rig_options.seed, static_cast<std::uint64_t>(index_), 2, kSaltClock) / rate;
     std::uint64_t k = 0;
+    if (realtime && config_.trigger_mode != drivers::TriggerMode::Software) {
+      // The rig's clock has been running since its first camera started: begin at the
+      // next exposure due (for a hardware trigger, the next pulse of the shared clock).
+      const double now_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch).count();
+      const double first = config_.trigger_mode == drivers::TriggerMode::Hardware
+                               ? now_s * rig_options.trigger_rate_hz
+                               : (now_s - phase_s) * rate;
+      k = static_cast<std::uint64_t>(std::max(0.0, std::ceil(first)));
+    }
     std::uint64_t software_done = 0;
     while (shouldRun()) {
       double t = 0;

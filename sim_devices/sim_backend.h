@@ -15,14 +15,19 @@
 // the configured jitter.
 //
 // Pacing. Realtime: exposures follow the wall clock; a consumer that falls
-// behind causes underruns, counted as on real hardware. Offline: a camera's
+// behind causes underruns, counted as on real hardware. Rig time 0 is the moment the
+// rig's first camera started (realtimeEpoch()), shared by every camera, and it keeps
+// running like a real sync clock: a camera started later, or started again, begins
+// at the next exposure due, so trigger sequences agree across cameras. Offline: a camera's
 // clock pauses until it has a free buffer, so a run is as fast as the consumer
 // and bit-for-bit repeatable; this is a property of the simulated world (its
 // clock pauses), not of the driver data path.
 #pragma once
 
+#include <chrono>
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -46,6 +51,9 @@ struct CameraOutage {
 struct FaultOptions {
   double drop_probability = 0.0;     // each frame lost in transit with this probability
   double timestamp_jitter_ns = 0.0;  // per-frame Gaussian sigma on device timestamps
+  // Each frame's device timestamp is off by a jump of 0.5-5 s (either sign) with this
+  // probability: a glitching clock, which the acquisition engine must flag.
+  double timestamp_glitch_probability = 0.0;
   std::vector<CameraOutage> outages;
   bool IsValid(std::string* error) const;
 };
@@ -95,6 +103,12 @@ class SimRig {
   std::int64_t deviceTimestampNs(int camera, double rig_time_s, std::uint64_t frame) const;
   bool cameraOnline(int camera, double rig_time_s) const;
   bool frameDropped(int camera, std::uint64_t frame) const;
+  // The rig time at which camera c's device clock read device_ns (no jitter or glitch).
+  double rigTimeOfDevice(int camera, std::int64_t device_ns) const;
+  // The glitch added to frame `frame`'s device timestamp (0 for almost every frame).
+  std::int64_t timestampGlitchNs(int camera, std::uint64_t frame) const;
+  // Realtime pacing: the steady-clock moment of rig time 0, fixed by the first call.
+  std::chrono::steady_clock::time_point realtimeEpoch() const;
 
  private:
   SimRigOptions options_;
@@ -103,6 +117,8 @@ class SimRig {
   std::vector<std::vector<Spot>> reflections_;
   std::vector<double> drift_;      // per camera, relative rate error
   std::vector<std::int64_t> offset_ns_;
+  mutable std::once_flag epoch_once_;
+  mutable std::chrono::steady_clock::time_point epoch_;
 };
 
 class SimBackend : public drivers::Backend {

@@ -1,0 +1,632 @@
+#include "acquisition/capture_engine.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+
+#include "drivers/bounded_queue.h"
+#include "drivers/wait_word.h"
+
+namespace mocap::acquisition {
+namespace {
+
+using drivers::hostNowNs;
+constexpr auto kReceiveWait = std::chrono::milliseconds(10);
+constexpr auto kIdleWait = std::chrono::milliseconds(5);
+
+std::uint64_t bitOf(int camera) { return std::uint64_t{1} << camera; }
+
+}  // namespace
+
+std::string_view toString(DropReason r) {
+  switch (r) {
+    case DropReason::Backpressure: return "processing behind (back-pressure)";
+    case DropReason::NoFreeSet: return "no free frame set";
+    case DropReason::Stopped: return "capture stopped";
+  }
+  return "?";
+}
+
+bool CaptureEngineOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& field, const std::string& expected) {
+    *error = "capture engine: field '" + field + "': expected " + expected;
+    return false;
+  };
+  if (!(frame_rate_hz > 0 && frame_rate_hz <= 100000)) return fail("frame_rate_hz", "(0, 100000] Hz");
+  if (!(tolerance_s >= 0 && tolerance_s < 1)) return fail("tolerance_s", "[0, 1) s (0: half a frame period)");
+  if (!(set_timeout_s > 0 && set_timeout_s <= 10)) return fail("set_timeout_s", "(0, 10] s");
+  if (max_open_sets < 1 || max_open_sets > 64) return fail("max_open_sets", "1..64");
+  if (queue_sets < 1 || queue_sets > 1024) return fail("queue_sets", "1..1024");
+  if (detection_workers < 1 || detection_workers > 64) return fail("detection_workers", "1..64");
+  if (!(clock_sync_s >= 0 && clock_sync_s <= 60)) return fail("clock_sync_s", "[0, 60] s");
+  if (max_blobs_per_frame < 1) return fail("max_blobs_per_frame", ">= 1");
+  if (grouping == Grouping::Timestamp && !estimate_clocks)
+    return fail("grouping", "trigger_sequence when clocks are not estimated (timestamps need the host clock)");
+  if (!clock.IsValid(error)) return false;
+  for (const BlobDetectorOptions& d : detectors)
+    if (!d.IsValid(error)) return false;
+  return true;
+}
+
+struct CaptureEngine::State {
+  struct Item {
+    std::int64_t exposure_ns = 0;
+    std::uint8_t flags = 0;
+  };
+  struct Arrival {
+    int camera = 0;
+    drivers::FrameBuffer* buffer = nullptr;
+  };
+  struct Job {
+    int slot = 0;
+    int camera = 0;
+  };
+  struct Camera {
+    drivers::Camera* camera = nullptr;
+    std::unique_ptr<ClockSync> clock;
+    std::vector<Item> items;  // by buffer index
+    std::thread receive;
+    bool software_trigger = false;
+    std::atomic<bool> connected{true};
+    std::atomic<std::uint64_t> last_sync_key{0};
+    std::atomic<std::uint64_t> received{0}, sync_frames{0}, late{0}, implausible{0}, missing{0},
+        in_dropped{0}, clock_resets{0}, frames_in_sets{0}, unaligned{0};
+    mutable std::mutex clock_mutex;  // the receive thread only try_locks it
+    ClockEstimate clock_copy;
+    // The monitor's last view.
+    bool logged_connected = true;
+    std::uint64_t logged_resets = 0, logged_implausible = 0;
+  };
+  struct Slot {
+    FrameSet set;
+    std::vector<drivers::FrameBuffer*> held;  // per camera
+    std::atomic<bool> detected{false};
+  };
+
+  std::vector<std::unique_ptr<Camera>> cams;
+  std::vector<std::unique_ptr<Slot>> slots;
+  std::vector<std::vector<BlobDetector>> detectors;  // [worker][camera]
+  std::vector<ImageMask> masks;
+  std::unique_ptr<drivers::BoundedQueue<Arrival>> input;
+  std::unique_ptr<drivers::BoundedQueue<int>> free_slots, ready;
+  std::unique_ptr<drivers::BoundedQueue<Job>> jobs;
+  drivers::WaitWord input_word, ready_word, jobs_word, detected_word, free_word;
+  std::unique_ptr<FrameAssembler> assembler;
+
+  // Sets begin at start_key (trigger grouping) or start_ns (exposure, timestamps):
+  // every camera's first frame in a set is of the same moment.
+  std::atomic<std::uint64_t> start_key{0};
+  std::atomic<std::int64_t> start_ns{0};
+  std::atomic<bool> grouping{false}, receive_stop{false}, receive_done{false}, assembler_done{false},
+      workers_stop{false}, control_stop{false};
+  std::atomic<std::uint64_t> sets{0}, consumed{0}, partial{0}, dropped_sets{0};
+  // Assembler thread only (read by the pipeline after assembler_done).
+  std::uint64_t next_sequence = 0;
+  std::vector<DroppedSets> pending_drops;  // reserved at start: runs since the last kept set
+  bool flushing = false;
+
+  std::thread assembler_thread, pipeline_thread, trigger_thread, monitor_thread;
+  std::vector<std::thread> workers;
+  bool started = false, stopped = false;
+  mutable std::mutex error_mutex;
+  std::string error;
+};
+
+CaptureEngine::CaptureEngine(std::vector<drivers::Camera*> cameras, CaptureEngineOptions options,
+                             FrameSetConsumer* consumer)
+    : cameras_(std::move(cameras)), options_(std::move(options)), consumer_(consumer) {
+  std::string error;
+  if (!options_.IsValid(&error)) throw std::invalid_argument(error);
+  if (cameras_.empty() || cameras_.size() > 64)
+    throw std::invalid_argument("capture engine: expected 1..64 cameras, got " + std::to_string(cameras_.size()));
+  if (!consumer_) throw std::invalid_argument("capture engine: no consumer");
+  const std::size_t n = cameras_.size();
+  if (!options_.detectors.empty() && options_.detectors.size() != n)
+    throw std::invalid_argument("capture engine: field 'detectors': expected one per camera (" + std::to_string(n) + ")");
+  if (!options_.masks.empty() && options_.masks.size() != n)
+    throw std::invalid_argument("capture engine: field 'masks': expected one per camera (" + std::to_string(n) + ")");
+  const int needed = options_.queue_sets + options_.max_open_sets + 2;
+  for (std::size_t c = 0; c < n; ++c) {
+    const drivers::Camera* cam = cameras_[c];
+    const std::string name = "camera " + std::to_string(c) + " (" + cam->info().id + ")";
+    if (cam->state() != drivers::CameraState::Configured)
+      throw std::invalid_argument("capture engine: " + name + " is not configured (or already running)");
+    const drivers::CameraConfiguration& config = cam->configuration();
+    if (config.buffer_count < needed)
+      throw std::invalid_argument("capture engine: " + name + ": field 'buffer_count' is " +
+                                  std::to_string(config.buffer_count) + "; the engine holds up to " +
+                                  std::to_string(needed) + " of its buffers at once (queue_sets + max_open_sets + 2): expected >= " +
+                                  std::to_string(needed));
+    if (options_.grouping == Grouping::TriggerSequence && config.trigger_mode == drivers::TriggerMode::FreeRun)
+      throw std::invalid_argument("capture engine: " + name +
+                                  ": field 'trigger_mode' is free_run, which has no trigger sequence: expected "
+                                  "hardware or software, or timestamp grouping");
+  }
+  state_ = std::make_unique<State>();
+}
+
+CaptureEngine::~CaptureEngine() { stop(); }
+
+std::string CaptureEngine::error() const {
+  std::lock_guard lock(state_->error_mutex);
+  return state_->error;
+}
+
+bool CaptureEngine::start(std::string* error) {
+  State& s = *state_;
+  if (s.started) {
+    *error = "capture engine: already started";
+    return false;
+  }
+  s.started = true;
+  const int n = static_cast<int>(cameras_.size());
+  const auto un = static_cast<std::size_t>(n);
+
+  // Everything the data path needs, allocated now.
+  std::size_t total_buffers = 0;
+  for (int c = 0; c < n; ++c) {
+    auto cam = std::make_unique<State::Camera>();
+    cam->camera = cameras_[static_cast<std::size_t>(c)];
+    const drivers::CameraConfiguration& config = cam->camera->configuration();
+    ClockSyncOptions clock = options_.clock;
+    clock.ptp = config.ptp;
+    cam->clock = std::make_unique<ClockSync>(clock);
+    cam->items.resize(static_cast<std::size_t>(config.buffer_count));
+    cam->software_trigger = config.trigger_mode == drivers::TriggerMode::Software;
+    total_buffers += static_cast<std::size_t>(config.buffer_count);
+    s.cams.push_back(std::move(cam));
+  }
+  const auto q = static_cast<std::size_t>(options_.queue_sets);
+  s.input = std::make_unique<drivers::BoundedQueue<State::Arrival>>(total_buffers + 1);
+  s.free_slots = std::make_unique<drivers::BoundedQueue<int>>(q);
+  s.ready = std::make_unique<drivers::BoundedQueue<int>>(q);
+  s.jobs = std::make_unique<drivers::BoundedQueue<State::Job>>(q * un);
+  for (std::size_t i = 0; i < q; ++i) {
+    auto slot = std::make_unique<State::Slot>();
+    slot->set.frames.resize(un);
+    for (SetFrame& f : slot->set.frames) f.blobs.reserve(static_cast<std::size_t>(options_.max_blobs_per_frame));
+    slot->held.assign(un, nullptr);
+    slot->set.dropped_before.reserve(4);
+    s.slots.push_back(std::move(slot));
+    s.free_slots->tryPush(static_cast<int>(i));
+  }
+  s.pending_drops.reserve(4);  // runs alternate reason at most at stop
+  s.masks = options_.masks.empty() ? std::vector<ImageMask>(un) : options_.masks;
+  for (int w = 0; w < options_.detection_workers; ++w) {
+    std::vector<BlobDetector> per_camera;
+    for (int c = 0; c < n; ++c) {
+      BlobDetectorOptions o;
+      if (options_.detectors.empty()) {
+        o = defaultBlobOptions(cameras_[static_cast<std::size_t>(c)]->configuration().pixel_format);
+        // As the demo: two merged markers that cannot be split give a centroid between
+        // them; dropping such blobs keeps them from pairing into a point mm off.
+        o.min_intensity_roundness = 0.75;
+      } else {
+        o = options_.detectors[static_cast<std::size_t>(c)];
+      }
+      o.max_blobs = std::min(o.max_blobs, options_.max_blobs_per_frame);
+      per_camera.emplace_back(o);
+    }
+    s.detectors.push_back(std::move(per_camera));
+  }
+  AssemblerOptions assembler;
+  assembler.grouping = options_.grouping;
+  assembler.frame_rate_hz = options_.frame_rate_hz;
+  assembler.tolerance_ns = static_cast<std::int64_t>(std::llround(options_.tolerance_s * 1e9));
+  assembler.timeout_ns = static_cast<std::int64_t>(std::llround(options_.set_timeout_s * 1e9));
+  assembler.max_open = options_.max_open_sets;
+
+  // --- the assembler's emission: a set closed (runs on the assembler thread) ---
+  auto emit = [this, &s, n](const AssembledSet& a) {
+    const std::uint64_t sequence = s.next_sequence++;
+    s.sets.fetch_add(1, std::memory_order_relaxed);
+    int slot = -1;
+    while (!s.free_slots->tryPop(&slot)) {
+      if (!s.flushing) break;
+      // Stopping: nothing new arrives, so waiting for the pipeline costs no frame.
+      const std::uint32_t seen = s.free_word.value();
+      if (s.free_slots->tryPop(&slot)) break;
+      s.free_word.waitWhile(seen, kIdleWait);
+    }
+    // At stop, a set some camera had not finished delivering is not a moment the rig
+    // lost: it is dropped as such, not kept as a partial set.
+    const bool cut_by_stop = s.flushing && a.camera_mask != s.assembler->allCameras();
+    if (slot >= 0 && cut_by_stop) {
+      s.free_slots->tryPush(slot);
+      slot = -1;
+    }
+    if (slot < 0) {
+      // The pipeline is behind: the whole set goes back to the cameras, recorded.
+      for (int c = 0; c < n; ++c) {
+        if (!(a.camera_mask & bitOf(c))) continue;
+        auto* buffer = reinterpret_cast<drivers::FrameBuffer*>(a.handles[static_cast<std::size_t>(c)]);
+        s.cams[static_cast<std::size_t>(c)]->camera->release(buffer);
+        s.cams[static_cast<std::size_t>(c)]->in_dropped.fetch_add(1, std::memory_order_relaxed);
+      }
+      s.dropped_sets.fetch_add(1, std::memory_order_relaxed);
+      const DropReason reason = cut_by_stop ? DropReason::Stopped : DropReason::Backpressure;
+      if (!s.pending_drops.empty() && s.pending_drops.back().reason == reason) {
+        DroppedSets& run = s.pending_drops.back();
+        run.count += 1;
+        run.last_key = a.key;
+        run.camera_mask |= a.camera_mask;
+      } else {
+        s.pending_drops.push_back(DroppedSets{sequence, 1, reason, a.key, a.key, a.camera_mask});
+      }
+      return;
+    }
+    State::Slot& sl = *s.slots[static_cast<std::size_t>(slot)];
+    FrameSet& set = sl.set;
+    set.sequence = sequence;
+    set.key = a.key;
+    set.time_ns = a.time_ns;
+    set.camera_mask = a.camera_mask;
+    set.partial = a.camera_mask != s.assembler->allCameras();
+    set.times = {};
+    set.times.exposure_ns = a.time_ns;
+    set.dropped_before.assign(s.pending_drops.begin(), s.pending_drops.end());  // within its reserve
+    s.pending_drops.clear();
+    int jobs = 0;
+    for (int c = 0; c < n; ++c) {
+      const auto uc = static_cast<std::size_t>(c);
+      SetFrame& f = set.frames[uc];
+      f.blobs.clear();
+      f.detected = false;
+      f.flags = 0;
+      if (!(a.camera_mask & bitOf(c))) {
+        f.buffer = nullptr;
+        f.metadata = {};
+        f.exposure_host_ns = 0;
+        sl.held[uc] = nullptr;
+        s.cams[uc]->missing.fetch_add(1, std::memory_order_relaxed);
+        continue;
+      }
+      auto* buffer = reinterpret_cast<drivers::FrameBuffer*>(a.handles[uc]);
+      const State::Item& item = s.cams[uc]->items[static_cast<std::size_t>(buffer->index())];
+      sl.held[uc] = buffer;
+      f.buffer = buffer;
+      f.metadata = buffer->metadata();
+      f.flags = item.flags;
+      f.exposure_host_ns = item.exposure_ns;
+      set.times.received_ns = std::max(set.times.received_ns, f.metadata.host_timestamp_ns);
+      s.cams[uc]->frames_in_sets.fetch_add(1, std::memory_order_relaxed);
+      if (f.metadata.status == drivers::FrameStatus::Success) ++jobs;
+    }
+    set.times.assembled_ns = hostNowNs();
+    sl.detected.store(jobs == 0, std::memory_order_relaxed);
+    if (jobs == 0) set.times.detected_ns = set.times.assembled_ns;
+    set.pending.store(jobs, std::memory_order_release);
+    s.ready->tryPush(slot);  // capacity = slots: cannot fail
+    s.ready_word.bumpAndWakeAll();
+    for (int c = 0; c < n; ++c)
+      if (set.frames[static_cast<std::size_t>(c)].buffer &&
+          set.frames[static_cast<std::size_t>(c)].metadata.status == drivers::FrameStatus::Success)
+        s.jobs->tryPush(State::Job{slot, c});  // capacity = slots x cameras
+    if (jobs > 0) s.jobs_word.bumpAndWakeAll();
+  };
+  s.assembler = std::make_unique<FrameAssembler>(n, assembler, emit);
+
+  // --- detection workers ---
+  for (int w = 0; w < options_.detection_workers; ++w) {
+    s.workers.emplace_back([&s, w] {
+      for (;;) {
+        const std::uint32_t seen = s.jobs_word.value();
+        State::Job job;
+        if (s.jobs->tryPop(&job)) {
+          State::Slot& sl = *s.slots[static_cast<std::size_t>(job.slot)];
+          SetFrame& f = sl.set.frames[static_cast<std::size_t>(job.camera)];
+          s.detectors[static_cast<std::size_t>(w)][static_cast<std::size_t>(job.camera)].detect(f.buffer->image(), &f.blobs);
+          removeMaskedBlobs(s.masks[static_cast<std::size_t>(job.camera)], &f.blobs);
+          f.detected = true;
+          if (sl.set.pending.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+            sl.set.times.detected_ns = hostNowNs();
+            sl.detected.store(true, std::memory_order_release);
+            s.detected_word.bumpAndWakeAll();
+          }
+          continue;
+        }
+        if (s.workers_stop.load(std::memory_order_acquire)) return;
+        s.jobs_word.waitWhile(seen, std::chrono::milliseconds(20));
+      }
+    });
+  }
+
+  // --- the pipeline thread: consumer calls in sequence order ---
+  s.pipeline_thread = std::thread([this, &s, n] {
+    auto report = [&](const std::string& what) {
+      std::lock_guard lock(s.error_mutex);
+      if (s.error.empty()) s.error = what;
+      failed_.store(true, std::memory_order_release);
+    };
+    auto call = [&](auto&& fn) {
+      if (failed_.load(std::memory_order_acquire)) return false;
+      try {
+        fn();
+        return true;
+      } catch (const std::exception& e) {
+        report(e.what());
+      } catch (...) {
+        report("the pipeline threw an unknown exception");
+      }
+      return false;
+    };
+    for (;;) {
+      const std::uint32_t seen = s.ready_word.value();
+      int slot = -1;
+      if (s.ready->tryPop(&slot)) {
+        State::Slot& sl = *s.slots[static_cast<std::size_t>(slot)];
+        while (!sl.detected.load(std::memory_order_acquire)) {
+          const std::uint32_t d = s.detected_word.value();
+          if (sl.detected.load(std::memory_order_acquire)) break;
+          s.detected_word.waitWhile(d, std::chrono::milliseconds(20));
+        }
+        FrameSet& set = sl.set;
+        for (const DroppedSets& d : set.dropped_before) call([&] { consumer_->dropped(d); });
+        if (call([&] { consumer_->consume(set); })) {
+          s.consumed.fetch_add(1, std::memory_order_relaxed);
+          if (set.partial) s.partial.fetch_add(1, std::memory_order_relaxed);
+        }
+        for (int c = 0; c < n; ++c) {
+          const auto uc = static_cast<std::size_t>(c);
+          if (sl.held[uc]) s.cams[uc]->camera->release(sl.held[uc]);
+          sl.held[uc] = nullptr;
+          set.frames[uc].buffer = nullptr;
+        }
+        s.free_slots->tryPush(slot);
+        s.free_word.bumpAndWakeAll();
+        continue;
+      }
+      if (s.assembler_done.load(std::memory_order_acquire)) {
+        if (s.ready->tryPop(&slot)) {  // (cannot happen: pushed before assembler_done)
+          s.ready->tryPush(slot);
+          continue;
+        }
+        for (const DroppedSets& d : s.pending_drops) call([&] { consumer_->dropped(d); });
+        return;
+      }
+      s.ready_word.waitWhile(seen, std::chrono::milliseconds(20));
+    }
+  });
+
+  // --- the assembler thread ---
+  s.assembler_thread = std::thread([&s, n] {
+    auto connectedMask = [&] {
+      std::uint64_t mask = 0;
+      for (int c = 0; c < n; ++c)
+        if (s.cams[static_cast<std::size_t>(c)]->connected.load(std::memory_order_relaxed)) mask |= bitOf(c);
+      return mask;
+    };
+    auto take = [&](const State::Arrival& a) {
+      State::Camera& cam = *s.cams[static_cast<std::size_t>(a.camera)];
+      const State::Item& item = cam.items[static_cast<std::size_t>(a.buffer->index())];
+      AssemblerFrame f;
+      f.camera = a.camera;
+      f.trigger_sequence = a.buffer->metadata().trigger_sequence;
+      f.time_ns = item.exposure_ns;
+      f.arrival_ns = a.buffer->metadata().host_timestamp_ns;
+      f.handle = reinterpret_cast<std::uint64_t>(a.buffer);
+      const AddResult result = s.assembler->add(f, connectedMask(), hostNowNs());
+      if (result == AddResult::Accepted) return;
+      (result == AddResult::Unaligned ? cam.unaligned : cam.late).fetch_add(1, std::memory_order_relaxed);
+      cam.camera->release(a.buffer);
+    };
+    for (;;) {
+      const bool last = s.receive_done.load(std::memory_order_acquire);
+      const std::uint32_t seen = s.input_word.value();
+      State::Arrival a;
+      bool any = false;
+      while (s.input->tryPop(&a)) {
+        take(a);
+        any = true;
+      }
+      s.assembler->poll(connectedMask(), hostNowNs());
+      if (last) {
+        s.flushing = true;
+        s.assembler->flush();
+        break;
+      }
+      if (!any) s.input_word.waitWhile(seen, kIdleWait);
+    }
+    s.assembler_done.store(true, std::memory_order_release);
+    s.ready_word.bumpAndWakeAll();
+  });
+
+  // --- cameras, then their receive threads ---
+  for (int c = 0; c < n; ++c) {
+    State::Camera& cam = *s.cams[static_cast<std::size_t>(c)];
+    if (!cam.camera->start(error)) {
+      *error = "camera " + std::to_string(c) + " (" + cam.camera->info().id + "): " + *error;
+      for (int k = 0; k < c; ++k) s.cams[static_cast<std::size_t>(k)]->camera->stop();
+      stop();
+      return false;
+    }
+  }
+  for (int c = 0; c < n; ++c) {
+    State::Camera& cam = *s.cams[static_cast<std::size_t>(c)];
+    cam.receive = std::thread([this, &s, &cam, c] {
+      std::uint64_t disconnects_seen = cam.camera->counters().disconnects;
+      std::uint64_t since_publish = 0;
+      auto process = [&](drivers::FrameBuffer* buffer) {
+        const drivers::FrameMetadata& m = buffer->metadata();
+        State::Item& item = cam.items[static_cast<std::size_t>(buffer->index())];
+        item.flags = 0;
+        if (options_.estimate_clocks) {
+          const TimestampVerdict verdict = cam.clock->add(m.device_timestamp_ns, m.host_timestamp_ns);
+          if (verdict == TimestampVerdict::Plausible) {
+            item.exposure_ns = cam.clock->toHost(m.device_timestamp_ns);
+          } else {
+            // Its own timestamp cannot be used: the arrival, less the usual latency.
+            item.flags |= kFrameImplausibleTimestamp;
+            item.exposure_ns = m.host_timestamp_ns - static_cast<std::int64_t>(cam.clock->estimate().latency_mean_ns);
+            cam.implausible.fetch_add(1, std::memory_order_relaxed);
+          }
+          cam.clock_resets.store(cam.clock->estimate().resets, std::memory_order_relaxed);
+          if (++since_publish >= 16) {
+            std::unique_lock lock(cam.clock_mutex, std::try_to_lock);
+            if (lock.owns_lock()) {
+              cam.clock_copy = cam.clock->estimate();
+              since_publish = 0;
+            }
+          }
+        } else {
+          item.exposure_ns = m.host_timestamp_ns;
+        }
+        cam.received.fetch_add(1, std::memory_order_relaxed);
+        const bool before_start = options_.grouping == Grouping::TriggerSequence
+                                      ? m.trigger_sequence < s.start_key.load(std::memory_order_relaxed)
+                                      : item.exposure_ns < s.start_ns.load(std::memory_order_relaxed);
+        if (!s.grouping.load(std::memory_order_acquire) || before_start) {
+          cam.last_sync_key.store(m.trigger_sequence, std::memory_order_relaxed);
+          cam.sync_frames.fetch_add(1, std::memory_order_relaxed);
+          cam.camera->release(buffer);
+          return;
+        }
+        if (!s.input->tryPush(State::Arrival{c, buffer})) {
+          // Cannot happen (the queue holds every buffer of every camera); never silent.
+          cam.late.fetch_add(1, std::memory_order_relaxed);
+          cam.camera->release(buffer);
+          return;
+        }
+        s.input_word.bumpAndWakeAll();
+      };
+      for (;;) {
+        const bool stopping = s.receive_stop.load(std::memory_order_acquire);
+        drivers::FrameBuffer* buffer = cam.camera->waitFrame(stopping ? std::chrono::nanoseconds(0) : kReceiveWait);
+        cam.connected.store(cam.camera->connected(), std::memory_order_relaxed);
+        const std::uint64_t disconnects = cam.camera->counters().disconnects;
+        if (disconnects != disconnects_seen) {
+          // It went away: when it comes back its clock may be another one.
+          disconnects_seen = disconnects;
+          cam.clock->reset();
+          cam.clock_resets.store(cam.clock->estimate().resets, std::memory_order_relaxed);
+        }
+        if (buffer) {
+          process(buffer);
+          continue;
+        }
+        if (stopping) break;  // stopped and drained
+      }
+      std::lock_guard lock(cam.clock_mutex);  // the end: blocking is fine now
+      cam.clock_copy = cam.clock->estimate();
+    });
+  }
+  bool any_software = false;
+  for (const auto& cam : s.cams) any_software |= cam->software_trigger;
+  if (any_software) {
+    s.trigger_thread = std::thread([&s, this] {
+      const auto period = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / options_.frame_rate_hz));
+      auto next = std::chrono::steady_clock::now();
+      while (!s.control_stop.load(std::memory_order_acquire)) {
+        for (const auto& cam : s.cams)
+          if (cam->software_trigger) cam->camera->trigger();
+        next += period;
+        std::this_thread::sleep_until(next);
+      }
+    });
+  }
+  s.monitor_thread = std::thread([&s, n] {
+    while (!s.control_stop.load(std::memory_order_acquire)) {
+      for (int c = 0; c < n; ++c) {
+        State::Camera& cam = *s.cams[static_cast<std::size_t>(c)];
+        const bool connected = cam.connected.load(std::memory_order_relaxed);
+        if (connected != cam.logged_connected) {
+          cam.logged_connected = connected;
+          if (connected)
+            spdlog::info("capture: camera {} ({}) is back; its frames join the sets again", c, cam.camera->info().id);
+          else
+            spdlog::warn("capture: camera {} ({}) disconnected; capture goes on with the others", c,
+                         cam.camera->info().id);
+        }
+        const std::uint64_t resets = cam.clock_resets.load(std::memory_order_relaxed);
+        if (resets != cam.logged_resets) {
+          cam.logged_resets = resets;
+          spdlog::info("capture: camera {} ({}): clock estimate restarted (reconnect or clock jump)", c,
+                       cam.camera->info().id);
+        }
+        const std::uint64_t implausible = cam.implausible.load(std::memory_order_relaxed);
+        if (implausible != cam.logged_implausible) {
+          spdlog::warn("capture: camera {} ({}): {} frame(s) with implausible device timestamps flagged", c,
+                       cam.camera->info().id, implausible - cam.logged_implausible);
+          cam.logged_implausible = implausible;
+        }
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  });
+
+  // The clock warm-up, then sets.
+  if (options_.estimate_clocks && options_.clock_sync_s > 0)
+    std::this_thread::sleep_for(std::chrono::duration<double>(options_.clock_sync_s));
+  for (const auto& cam : s.cams) {
+    if (options_.estimate_clocks && cam->received.load() == 0)
+      spdlog::warn("capture: camera {} delivered nothing during the {:.2f} s clock warm-up", cam->camera->info().id,
+                   options_.clock_sync_s);
+  }
+  // The first set: two periods from now, so that no camera has delivered part of it yet.
+  std::uint64_t last_key = 0;
+  for (const auto& cam : s.cams) last_key = std::max(last_key, cam->last_sync_key.load(std::memory_order_relaxed));
+  s.start_key.store(last_key + 3, std::memory_order_relaxed);
+  s.start_ns.store(hostNowNs() + static_cast<std::int64_t>(2e9 / options_.frame_rate_hz), std::memory_order_relaxed);
+  s.grouping.store(true, std::memory_order_release);
+  return true;
+}
+
+bool CaptureEngine::stop() {
+  State& s = *state_;
+  if (!s.started || s.stopped) return !failed();
+  s.stopped = true;
+  s.control_stop.store(true, std::memory_order_release);
+  if (s.trigger_thread.joinable()) s.trigger_thread.join();
+  for (const auto& cam : s.cams) cam->camera->stop();
+  s.receive_stop.store(true, std::memory_order_release);
+  for (const auto& cam : s.cams)
+    if (cam->receive.joinable()) cam->receive.join();
+  s.receive_done.store(true, std::memory_order_release);
+  s.input_word.bumpAndWakeAll();
+  if (s.assembler_thread.joinable()) s.assembler_thread.join();
+  if (s.pipeline_thread.joinable()) s.pipeline_thread.join();
+  s.workers_stop.store(true, std::memory_order_release);
+  s.jobs_word.bumpAndWakeAll();
+  for (std::thread& w : s.workers)
+    if (w.joinable()) w.join();
+  if (s.monitor_thread.joinable()) s.monitor_thread.join();
+  return !failed();
+}
+
+EngineStats CaptureEngine::stats() const {
+  const State& s = *state_;
+  EngineStats out;
+  out.sets = s.sets.load(std::memory_order_relaxed);
+  out.consumed = s.consumed.load(std::memory_order_relaxed);
+  out.partial = s.partial.load(std::memory_order_relaxed);
+  out.dropped_sets = s.dropped_sets.load(std::memory_order_relaxed);
+  for (std::size_t c = 0; c < cameras_.size(); ++c) {
+    CameraEngineStats cs;
+    if (c < s.cams.size()) {
+      const State::Camera& cam = *s.cams[c];
+      cs.frames = cam.frames_in_sets.load(std::memory_order_relaxed);
+      cs.sync_frames = cam.sync_frames.load(std::memory_order_relaxed);
+      cs.late = cam.late.load(std::memory_order_relaxed);
+      cs.unaligned = cam.unaligned.load(std::memory_order_relaxed);
+      cs.implausible = cam.implausible.load(std::memory_order_relaxed);
+      cs.missing = cam.missing.load(std::memory_order_relaxed);
+      cs.in_dropped_sets = cam.in_dropped.load(std::memory_order_relaxed);
+      cs.clock_resets = cam.clock_resets.load(std::memory_order_relaxed);
+      cs.connected = cam.connected.load(std::memory_order_relaxed);
+      {
+        std::lock_guard lock(cam.clock_mutex);
+        cs.clock = cam.clock_copy;
+      }
+    }
+    cs.device = cameras_[c]->counters();
+    cs.disconnects = cs.device.disconnects;
+    out.cameras.push_back(cs);
+  }
+  return out;
+}
+
+}  // namespace mocap::acquisition

@@ -1,0 +1,340 @@
+// The acquisition engine against the simulated rig in real time: its cameras run on
+// the wall clock, so the engine sees what it would see from hardware (arrival jitter,
+// a consumer that falls behind, cameras that go away).
+#include "acquisition/capture_engine.h"
+
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <map>
+#include <mutex>
+#include <set>
+#include <thread>
+
+#include "drivers/camera_manager.h"
+#include "sim_devices/sim_backend.h"
+
+namespace mocap::acquisition {
+namespace {
+
+using namespace std::chrono_literals;
+
+struct FrameSeen {
+  std::uint64_t frame_id = 0;
+  std::uint64_t trigger_sequence = 0;
+  std::int64_t device_ns = 0;
+  std::uint8_t flags = 0;
+  std::size_t blobs = 0;
+};
+
+struct SetSeen {
+  std::uint64_t sequence = 0, key = 0, mask = 0;
+  bool partial = false;
+  std::int64_t time_ns = 0;
+  StageTimes times;
+  std::vector<std::optional<FrameSeen>> frames;
+};
+
+class Recorder : public FrameSetConsumer {
+ public:
+  std::chrono::milliseconds delay{0};
+  bool throw_at_5 = false;
+  std::vector<SetSeen> sets;
+  std::vector<DroppedSets> drops;
+  void consume(FrameSet& set) override {
+    if (throw_at_5 && sets.size() == 5) throw std::runtime_error("pipeline failure on purpose");
+    SetSeen s{set.sequence, set.key, set.camera_mask, set.partial, set.time_ns, set.times, {}};
+    for (const SetFrame& f : set.frames) {
+      if (!f.buffer) {
+        s.frames.emplace_back();
+        continue;
+      }
+      s.frames.push_back(FrameSeen{f.metadata.frame_id, f.metadata.trigger_sequence, f.metadata.device_timestamp_ns,
+                                   f.flags, f.blobs.size()});
+    }
+    sets.push_back(std::move(s));
+    if (delay.count() > 0) std::this_thread::sleep_for(delay);
+  }
+  void dropped(const DroppedSets& d) override { drops.push_back(d); }
+};
+
+struct Rig {
+  std::shared_ptr<sim::SimRig> rig;
+  drivers::CameraManager manager;
+  std::vector<std::unique_ptr<drivers::Camera>> cameras;
+  Rig(sim::SimRigOptions options, drivers::TriggerMode mode, int buffers = 8) {
+    options.pacing = sim::Pacing::Realtime;
+    rig = std::make_shared<sim::SimRig>(options);
+    manager.addBackend(std::make_unique<sim::SimBackend>(rig));
+    std::string error;
+    for (const drivers::CameraInfo& info : manager.enumerate()) {
+      auto camera = manager.open(info.id, &error);
+      EXPECT_TRUE(camera) << error;
+      drivers::CameraConfiguration config = camera->defaultConfiguration();
+      config.trigger_mode = mode;
+      config.frame_rate_hz = options.trigger_rate_hz;
+      config.exposure_us = 500;
+      config.buffer_count = buffers;
+      camera->validate(&config);
+      EXPECT_TRUE(camera->configure(config, &error)) << error;
+      cameras.push_back(std::move(camera));
+    }
+  }
+  std::vector<drivers::Camera*> pointers() {
+    std::vector<drivers::Camera*> out;
+    for (auto& c : cameras) out.push_back(c.get());
+    return out;
+  }
+};
+
+sim::SimRigOptions smallRig(int cameras, double rate) {
+  sim::SimRigOptions o;
+  o.rig.cameras = cameras;
+  o.trigger_rate_hz = rate;
+  o.scenario = "arm";
+  o.seed = 3;
+  return o;
+}
+
+CaptureEngineOptions engineOptions(double rate) {
+  CaptureEngineOptions o;
+  o.frame_rate_hz = rate;
+  o.clock_sync_s = 0.3;
+  return o;
+}
+
+// Every frame a camera delivered is in a set, in a dropped set, late or warm-up.
+void expectEveryFrameAccounted(const EngineStats& stats) {
+  for (std::size_t c = 0; c < stats.cameras.size(); ++c) {
+    const CameraEngineStats& s = stats.cameras[c];
+    EXPECT_EQ(s.device.delivered, s.sync_frames + s.frames + s.in_dropped_sets + s.late + s.unaligned) << "camera " << c;
+    EXPECT_EQ(s.device.outstanding, 0u) << "camera " << c << " buffers not returned";
+  }
+}
+
+TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrderedStageTimes) {
+  Rig rig(smallRig(3, 120), drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(1s);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  const EngineStats stats = engine.stats();
+  ASSERT_GE(consumer.sets.size(), 100u);  // ~120 in 1 s
+  EXPECT_TRUE(consumer.drops.empty());
+  for (std::size_t i = 0; i < consumer.sets.size(); ++i) {
+    const SetSeen& s = consumer.sets[i];
+    EXPECT_EQ(s.sequence, i);
+    if (i > 0) {
+      EXPECT_EQ(s.key, consumer.sets[i - 1].key + 1) << "set " << i;
+    }
+    EXPECT_EQ(s.mask, 0b111u) << "set " << i;
+    for (const auto& f : s.frames) {
+      ASSERT_TRUE(f);
+      EXPECT_EQ(f->trigger_sequence, s.key);
+      EXPECT_GT(f->blobs, 3u);  // arm markers and reflections
+    }
+    // The stages in order; the exposure precedes arrival by at most the frame's latency.
+    EXPECT_LE(s.times.received_ns, s.times.assembled_ns);
+    EXPECT_LE(s.times.assembled_ns, s.times.detected_ns);
+    EXPECT_LT(s.times.exposure_ns, s.times.received_ns + 2'000'000);
+    EXPECT_GT(s.times.exposure_ns, s.times.received_ns - 100'000'000);
+  }
+  EXPECT_EQ(stats.partial, 0u);
+  EXPECT_EQ(stats.dropped_sets, 0u);
+  expectEveryFrameAccounted(stats);
+}
+
+TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTolerance) {
+  sim::SimRigOptions options = smallRig(3, 100);
+  options.clock_drift_ppm = 50;
+  Rig rig(options, drivers::TriggerMode::FreeRun);
+  Recorder consumer;
+  CaptureEngineOptions eo = engineOptions(100);
+  eo.grouping = Grouping::Timestamp;
+  CaptureEngine engine(rig.pointers(), eo, &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(1500ms);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_GE(consumer.sets.size(), 120u);
+  // The truth: when each member was really exposed (rig time from its device clock).
+  const double tolerance_s = 0.5 / 100;
+  int complete = 0;
+  for (const SetSeen& s : consumer.sets) {
+    double first = -1;
+    double lo = 1e300, hi = -1e300;
+    for (std::size_t c = 0; c < s.frames.size(); ++c) {
+      if (!s.frames[c]) continue;
+      const double t = rig.rig->rigTimeOfDevice(static_cast<int>(c), s.frames[c]->device_ns);
+      if (first < 0) first = t;
+      lo = std::min(lo, t);
+      hi = std::max(hi, t);
+    }
+    // Members lie within the tolerance of the set's slot centre: the span is at most
+    // twice it (plus the clock estimate's error, well under 0.5 ms).
+    EXPECT_LE(hi - lo, 2 * tolerance_s + 0.5e-3) << "set " << s.sequence;
+    complete += s.mask == 0b111;
+  }
+  EXPECT_GE(complete, static_cast<int>(consumer.sets.size()) - 3);
+  const EngineStats stats = engine.stats();
+  for (const CameraEngineStats& c : stats.cameras) {
+    EXPECT_TRUE(c.clock.valid);
+    EXPECT_EQ(c.implausible, 0u);
+  }
+  expectEveryFrameAccounted(stats);
+}
+
+TEST(CaptureEngine, ASlowPipelineCostsWholeSetsCountedAndReportedNeverCameraFrames) {
+  Rig rig(smallRig(3, 120), drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  consumer.delay = 25ms;  // 40 sets/s against 120 arriving
+  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(1s);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  const EngineStats stats = engine.stats();
+  EXPECT_GT(stats.dropped_sets, 40u);
+  std::uint64_t reported = 0;
+  std::set<std::uint64_t> sequences;
+  for (std::size_t i = 0; i < consumer.drops.size(); ++i) {
+    const DroppedSets& d = consumer.drops[i];
+    // Back-pressure, except a set cut short by the stop at the very end.
+    if (d.reason == DropReason::Stopped) {
+      EXPECT_EQ(i + 1, consumer.drops.size());
+    } else {
+      EXPECT_EQ(d.reason, DropReason::Backpressure);
+      EXPECT_EQ(d.camera_mask, 0b111u);
+    }
+    reported += d.count;
+    for (std::uint64_t q = d.first_sequence; q < d.first_sequence + d.count; ++q) sequences.insert(q);
+  }
+  EXPECT_EQ(reported, stats.dropped_sets);
+  // Kept and dropped sets together number every set closed, each sequence once.
+  for (const SetSeen& s : consumer.sets) EXPECT_TRUE(sequences.insert(s.sequence).second) << s.sequence;
+  EXPECT_EQ(sequences.size(), stats.sets);
+  EXPECT_EQ(*sequences.rbegin() + 1, stats.sets);
+  for (const CameraEngineStats& c : stats.cameras) {
+    EXPECT_EQ(c.device.dropped, 0u) << "the camera pools were starved";
+    EXPECT_EQ(c.late, 0u);
+  }
+  EXPECT_EQ(stats.partial, 0u);
+  expectEveryFrameAccounted(stats);
+}
+
+TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
+  sim::SimRigOptions options = smallRig(3, 120);
+  // Rig time starts with the first camera; the warm-up takes 0.3 s.
+  options.faults.outages.push_back({1, 0.6, 0.9});
+  Rig rig(options, drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(1200ms);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  int partial_in_outage = 0, complete_after = 0, partial_outside = 0;
+  for (std::size_t i = 0; i < consumer.sets.size(); ++i) {
+    const SetSeen& s = consumer.sets[i];
+    if (i > 0) {
+      EXPECT_EQ(s.key, consumer.sets[i - 1].key + 1) << "a stall or a lost set at " << i;
+    }
+    const double t = rig.rig->triggerTime(s.key);
+    const bool out = t >= 0.6 && t < 0.9;
+    if (out) {
+      EXPECT_EQ(s.mask, 0b101u) << "t = " << t;
+      partial_in_outage += s.partial;
+    } else {
+      partial_outside += s.partial;
+      complete_after += t >= 0.9 && s.mask == 0b111u;
+    }
+  }
+  EXPECT_NEAR(partial_in_outage, 36, 2);  // 0.3 s at 120 Hz
+  EXPECT_EQ(partial_outside, 0);
+  EXPECT_GT(complete_after, 20);
+  const EngineStats stats = engine.stats();
+  EXPECT_EQ(stats.cameras[1].disconnects, 1u);
+  EXPECT_TRUE(stats.cameras[1].connected);
+  EXPECT_NEAR(static_cast<double>(stats.cameras[1].device.dropped), 36, 2);
+  expectEveryFrameAccounted(stats);
+}
+
+TEST(CaptureEngine, FlagsExactlyTheFramesWhoseDeviceTimestampsGlitched) {
+  sim::SimRigOptions options = smallRig(2, 120);
+  options.faults.timestamp_glitch_probability = 0.03;
+  Rig rig(options, drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(1500ms);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  int glitched = 0, flagged = 0;
+  for (const SetSeen& s : consumer.sets) {
+    for (std::size_t c = 0; c < s.frames.size(); ++c) {
+      if (!s.frames[c]) continue;
+      const bool glitch = rig.rig->timestampGlitchNs(static_cast<int>(c), s.frames[c]->frame_id) != 0;
+      const bool flag = s.frames[c]->flags & kFrameImplausibleTimestamp;
+      EXPECT_EQ(flag, glitch) << "camera " << c << " frame " << s.frames[c]->frame_id;
+      glitched += glitch;
+      flagged += flag;
+    }
+    // A glitched frame still joins its trigger's set.
+    EXPECT_EQ(s.mask, 0b11u);
+  }
+  EXPECT_GT(glitched, 3);
+  EXPECT_EQ(flagged, glitched);
+}
+
+TEST(CaptureEngine, APipelineThatThrowsFailsTheCaptureAndEveryBufferGoesBack) {
+  Rig rig(smallRig(2, 120), drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  consumer.throw_at_5 = true;
+  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  for (int i = 0; i < 100 && !engine.failed(); ++i) std::this_thread::sleep_for(10ms);
+  EXPECT_TRUE(engine.failed());
+  EXPECT_FALSE(engine.stop());
+  EXPECT_EQ(engine.error(), "pipeline failure on purpose");
+  EXPECT_EQ(consumer.sets.size(), 5u);
+  for (const CameraEngineStats& c : engine.stats().cameras) EXPECT_EQ(c.device.outstanding, 0u);
+}
+
+TEST(CaptureEngine, StopReturnsWithEveryCameraSilent) {
+  sim::SimRigOptions options = smallRig(2, 120);
+  options.faults.outages = {{0, 0.0, 100.0}, {1, 0.0, 100.0}};
+  Rig rig(options, drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(200ms);
+  EXPECT_TRUE(engine.stop());
+  EXPECT_TRUE(consumer.sets.empty());
+  EXPECT_EQ(engine.stats().sets, 0u);
+}
+
+TEST(CaptureEngine, RefusesACameraWithTooFewBuffersNamingItAndTheField) {
+  Rig rig(smallRig(2, 120), drivers::TriggerMode::Hardware, 4);
+  Recorder consumer;
+  try {
+    CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+    FAIL() << "accepted 4 buffers";
+  } catch (const std::invalid_argument& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("camera 0 (sim:cam0)"), std::string::npos) << what;
+    EXPECT_NE(what.find("'buffer_count'"), std::string::npos) << what;
+  }
+}
+
+TEST(CaptureEngine, RefusesTriggerGroupingOfFreeRunningCameras) {
+  Rig rig(smallRig(2, 120), drivers::TriggerMode::FreeRun);
+  Recorder consumer;
+  EXPECT_THROW(CaptureEngine(rig.pointers(), engineOptions(120), &consumer), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace mocap::acquisition

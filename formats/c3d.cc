@@ -1,6 +1,11 @@
 #include "formats/c3d.h"
 
+#include <fcntl.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <cerrno>
+#include <filesystem>
 #include <array>
 #include <bit>
 #include <cctype>
@@ -482,6 +487,56 @@ class ParamWriter {
   std::optional<std::size_t> last_next_;
 };
 
+// Writes PATH.tmp and renames it over PATH on commit(), after an fsync, so that a
+// kill or a failure during the write leaves either no file or the previous one,
+// never half a file. Without commit() the temporary file is removed.
+class AtomicFile {
+ public:
+  explicit AtomicFile(std::string path) : path_(std::move(path)), tmp_(path_ + ".tmp") {
+    fd_ = ::open(tmp_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    if (fd_ < 0) throw std::runtime_error(path_ + ": cannot open " + tmp_ + " for writing: " + std::strerror(errno));
+  }
+  ~AtomicFile() {
+    if (fd_ >= 0) ::close(fd_);
+    if (!committed_) ::unlink(tmp_.c_str());
+  }
+  AtomicFile(const AtomicFile&) = delete;
+  AtomicFile& operator=(const AtomicFile&) = delete;
+
+  void write(const void* data, std::size_t bytes) {
+    const char* p = static_cast<const char*>(data);
+    while (bytes > 0) {
+      const ssize_t n = ::write(fd_, p, bytes);
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0) throw std::runtime_error(path_ + ": write error in " + tmp_ + ": " + std::strerror(n < 0 ? errno : ENOSPC));
+      p += n;
+      bytes -= static_cast<std::size_t>(n);
+    }
+  }
+  void commit() {
+    if (::fsync(fd_) != 0) throw std::runtime_error(path_ + ": cannot fsync " + tmp_ + ": " + std::strerror(errno));
+    const int fd = fd_;
+    fd_ = -1;
+    if (::close(fd) != 0) throw std::runtime_error(path_ + ": cannot close " + tmp_ + ": " + std::strerror(errno));
+    if (::rename(tmp_.c_str(), path_.c_str()) != 0)
+      throw std::runtime_error(path_ + ": cannot rename " + tmp_ + " over it: " + std::strerror(errno));
+    committed_ = true;
+    // The rename itself survives a power loss only once the folder is synced; best effort.
+    std::string folder = std::filesystem::path(path_).parent_path().string();
+    if (folder.empty()) folder = ".";
+    const int dir = ::open(folder.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (dir >= 0) {
+      (void)::fsync(dir);
+      ::close(dir);
+    }
+  }
+
+ private:
+  std::string path_, tmp_;
+  int fd_ = -1;
+  bool committed_ = false;
+};
+
 }  // namespace
 
 // -------------------------------------------------------------------------------------
@@ -875,10 +930,9 @@ void writeC3d(const std::string& path, const C3dData& data) {
   // Word 150: 12345 marks 4-character event labels (none are written).
   header.patchU16(2 * 149, 12345);
 
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  if (!out) throw std::runtime_error(path + ": cannot open for writing");
-  out.write(reinterpret_cast<const char*>(header.b.data()), static_cast<std::streamsize>(header.b.size()));
-  out.write(reinterpret_cast<const char*>(pw.out.b.data()), static_cast<std::streamsize>(pw.out.b.size()));
+  AtomicFile out(path);
+  out.write(header.b.data(), header.b.size());
+  out.write(pw.out.b.data(), pw.out.b.size());
 
   const float abs_scale = std::abs(scale);
   std::size_t written = 0;
@@ -902,16 +956,15 @@ void writeC3d(const std::string& path, const C3dData& data) {
     }
     for (std::size_t k = 0; k < A; ++k) chunk.f32(data.analog[f * A + k]);
     if (chunk.b.size() >= (1u << 20) || f + 1 == F) {
-      out.write(reinterpret_cast<const char*>(chunk.b.data()), static_cast<std::streamsize>(chunk.b.size()));
+      out.write(chunk.b.data(), chunk.b.size());
       written += chunk.b.size();
       chunk.b.clear();
     }
   }
   const std::size_t pad = (kBlock - written % kBlock) % kBlock;
   const std::vector<char> zeros(pad, 0);
-  out.write(zeros.data(), static_cast<std::streamsize>(pad));
-  out.close();
-  if (!out) throw std::runtime_error(path + ": write error");
+  out.write(zeros.data(), pad);
+  out.commit();
 }
 
 Eigen::MatrixXd markerMatrixMetres(const C3dData& data) {

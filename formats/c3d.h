@@ -65,7 +65,10 @@ struct C3dData {
 // expected, for a missing, truncated, corrupt or inconsistent file.
 C3dData readC3d(const std::string& path);
 
-// Intel, float. Throws std::runtime_error naming the path on I/O failure and
+// Intel, float. Atomic: writes PATH.tmp, fsyncs it and renames it over PATH, so that a
+// kill or a failure during the write leaves the previous PATH (or none), never half a
+// file, and a failure removes PATH.tmp. Throws std::runtime_error naming the path on
+// I/O failure and
 // std::invalid_argument when the vectors' sizes disagree with frames/points/channels.
 // An invalid marker is one with a NaN coordinate or a negative residual; the residual
 // is stored in units of |point_scale| (the scale is written negative), so residuals

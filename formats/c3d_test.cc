@@ -1,6 +1,9 @@
 #include "formats/c3d.h"
 
 #include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include <atomic>
 #include <bit>
@@ -441,6 +444,72 @@ TEST(WriteC3d, UnwritablePathThrowsNamingIt) {
   } catch (const std::runtime_error& e) {
     EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
   }
+}
+
+TEST(WriteC3d, ReplacesAnExistingFileWholeAndLeavesNoTemporary) {
+  const std::string path = tempPath("replace.c3d");
+  writeC3d(path, syntheticData(5, 2, 0, 0, 1));
+  const C3dData second = syntheticData(9, 3, 0, 0, 2);
+  writeC3d(path, second);
+  expectSameData(second, readC3d(path));
+  EXPECT_FALSE(std::filesystem::exists(path + ".tmp"));
+}
+
+TEST(WriteC3d, AFailedWriteLeavesThePreviousFileAndNoTemporary) {
+  // A file-size limit makes write(2) fail (EFBIG) part way through the data.
+  const std::string path = tempPath("atomic.c3d");
+  writeC3d(path, syntheticData(2, 1, 0, 0, 1));
+  const Bytes before = readBytes(path);
+  struct sigaction ignore {}, old_action {};
+  ignore.sa_handler = SIG_IGN;
+  ASSERT_EQ(sigaction(SIGXFSZ, &ignore, &old_action), 0);
+  rlimit old_limit{};
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old_limit), 0);
+  rlimit limit = old_limit;
+  limit.rlim_cur = 4096;
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &limit), 0);
+  bool threw = false;
+  try {
+    writeC3d(path, syntheticData(2000, 10, 0, 0, 2));  // 2000 x 10 x 16 bytes of points
+  } catch (const std::runtime_error& e) {
+    threw = true;
+    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  }
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &old_limit), 0);
+  ASSERT_EQ(sigaction(SIGXFSZ, &old_action, nullptr), 0);
+  EXPECT_TRUE(threw);
+  EXPECT_EQ(readBytes(path), before) << "the previous file is untouched";
+  EXPECT_FALSE(std::filesystem::exists(path + ".tmp"));
+}
+
+TEST(WriteC3d, ADirectoryInTheWayOrAnUnwritableFolderLeavesNoTemporary) {
+  namespace fs = std::filesystem;
+  const fs::path root = tempPath("atomic_dirs");
+  fs::remove_all(root);
+  fs::create_directories(root / "out.c3d");
+  std::ofstream(root / "out.c3d" / "keep") << "x";  // a non-empty directory where the file should go
+  const std::string in_the_way = (root / "out.c3d").string();
+  try {
+    writeC3d(in_the_way, syntheticData(3, 2, 0, 0, 1));
+    ADD_FAILURE() << "wrote over a directory";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(in_the_way), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(in_the_way + ".tmp"));
+  EXPECT_TRUE(fs::exists(root / "out.c3d" / "keep"));
+
+  // An unwritable folder (root ignores permissions, so only for other users).
+  const fs::path locked = root / "locked";
+  fs::create_directories(locked);
+  fs::permissions(locked, fs::perms::owner_read | fs::perms::owner_exec);
+  if (::geteuid() != 0) {
+    const std::string path = (locked / "m.c3d").string();
+    EXPECT_THROW(writeC3d(path, syntheticData(3, 2, 0, 0, 1)), std::runtime_error);
+    EXPECT_FALSE(fs::exists(path + ".tmp"));
+    EXPECT_FALSE(fs::exists(path));
+  }
+  fs::permissions(locked, fs::perms::owner_all);
+  fs::remove_all(root);
 }
 
 // ---------------------------------------------------------------------------------

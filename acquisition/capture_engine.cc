@@ -74,7 +74,7 @@ struct CaptureEngine::State {
     std::atomic<bool> connected{true};
     std::atomic<std::uint64_t> last_sync_key{0};
     std::atomic<std::uint64_t> received{0}, sync_frames{0}, late{0}, implausible{0}, missing{0},
-        in_dropped{0}, clock_resets{0}, frames_in_sets{0}, unaligned{0};
+        in_dropped{0}, clock_resets{0}, frames_in_sets{0}, unaligned{0}, after_end{0};
     mutable std::mutex clock_mutex;  // the receive thread only try_locks it
     ClockEstimate clock_copy;
     // The monitor's last view.
@@ -129,7 +129,10 @@ CaptureEngine::CaptureEngine(std::vector<drivers::Camera*> cameras, CaptureEngin
     throw std::invalid_argument("capture engine: field 'detectors': expected one per camera (" + std::to_string(n) + ")");
   if (!options_.masks.empty() && options_.masks.size() != n)
     throw std::invalid_argument("capture engine: field 'masks': expected one per camera (" + std::to_string(n) + ")");
-  const int needed = options_.queue_sets + options_.max_open_sets + 2;
+  // A source that waits for us may run ahead of the others by its whole pool (its
+  // clock pauses only when the pool is empty): the assembler then keeps that many
+  // sets open and never forces one out, and buffers are no constraint.
+  const int needed = options_.wait_for_pipeline ? 2 : options_.queue_sets + options_.max_open_sets + 2;
   for (std::size_t c = 0; c < n; ++c) {
     const drivers::Camera* cam = cameras_[c];
     const std::string name = "camera " + std::to_string(c) + " (" + cam->info().id + ")";
@@ -219,6 +222,13 @@ bool CaptureEngine::start(std::string* error) {
   assembler.tolerance_ns = static_cast<std::int64_t>(std::llround(options_.tolerance_s * 1e9));
   assembler.timeout_ns = static_cast<std::int64_t>(std::llround(options_.set_timeout_s * 1e9));
   assembler.max_open = options_.max_open_sets;
+  if (options_.wait_for_pipeline) {
+    int most = 0;
+    for (const drivers::Camera* cam : cameras_) most = std::max(most, cam->configuration().buffer_count);
+    assembler.max_open = std::min(64, most + 1);
+    assembler.timeout_ns = 3'600'000'000'000;  // no silent camera in a world that waits
+  }
+  assembler.max_sets = options_.max_sets;
 
   // --- the assembler's emission: a set closed (runs on the assembler thread) ---
   auto emit = [this, &s, n](const AssembledSet& a) {
@@ -226,8 +236,8 @@ bool CaptureEngine::start(std::string* error) {
     s.sets.fetch_add(1, std::memory_order_relaxed);
     int slot = -1;
     while (!s.free_slots->tryPop(&slot)) {
-      if (!s.flushing) break;
-      // Stopping: nothing new arrives, so waiting for the pipeline costs no frame.
+      if (!s.flushing && !options_.wait_for_pipeline) break;
+      // Stopping (nothing new arrives) or a source that waits: waiting costs no frame.
       const std::uint32_t seen = s.free_word.value();
       if (s.free_slots->tryPop(&slot)) break;
       s.free_word.waitWhile(seen, kIdleWait);
@@ -411,7 +421,10 @@ bool CaptureEngine::start(std::string* error) {
       f.handle = reinterpret_cast<std::uint64_t>(a.buffer);
       const AddResult result = s.assembler->add(f, connectedMask(), hostNowNs());
       if (result == AddResult::Accepted) return;
-      (result == AddResult::Unaligned ? cam.unaligned : cam.late).fetch_add(1, std::memory_order_relaxed);
+      (result == AddResult::Unaligned  ? cam.unaligned
+       : result == AddResult::AfterEnd ? cam.after_end
+                                       : cam.late)
+          .fetch_add(1, std::memory_order_relaxed);
       cam.camera->release(a.buffer);
     };
     for (;;) {
@@ -435,6 +448,8 @@ bool CaptureEngine::start(std::string* error) {
     s.ready_word.bumpAndWakeAll();
   });
 
+  // A source that is not real time has no clock to learn: sets from its first frame.
+  if (!options_.estimate_clocks) s.grouping.store(true, std::memory_order_release);
   // --- cameras, then their receive threads ---
   for (int c = 0; c < n; ++c) {
     State::Camera& cam = *s.cams[static_cast<std::size_t>(c)];
@@ -514,8 +529,24 @@ bool CaptureEngine::start(std::string* error) {
       cam.clock_copy = cam.clock->estimate();
     });
   }
+  // Arming: a camera takes a moment after AcquisitionStart before it answers triggers
+  // (Aravis's fake GigE Vision camera ~50 ms; triggers sent earlier merge into one
+  // frame). One trigger answered proves it ready; only then does the rig's trigger run.
   bool any_software = false;
-  for (const auto& cam : s.cams) any_software |= cam->software_trigger;
+  for (const auto& cam : s.cams) {
+    if (!cam->software_trigger) continue;
+    any_software = true;
+    bool armed = false;
+    for (int attempt = 0; attempt < 10 && !armed; ++attempt) {
+      const std::uint64_t before = cam->received.load();
+      if (!cam->camera->trigger()) break;
+      for (int wait = 0; wait < 40 && !armed; ++wait) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+        armed = cam->received.load() > before;
+      }
+    }
+    if (!armed) spdlog::warn("capture: {} answered no software trigger within 2 s", cam->camera->info().id);
+  }
   if (any_software) {
     s.trigger_thread = std::thread([&s, this] {
       const auto period = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / options_.frame_rate_hz));
@@ -568,8 +599,12 @@ bool CaptureEngine::start(std::string* error) {
   }
   // The first set: two periods from now, so that no camera has delivered part of it yet.
   std::uint64_t last_key = 0;
-  for (const auto& cam : s.cams) last_key = std::max(last_key, cam->last_sync_key.load(std::memory_order_relaxed));
-  s.start_key.store(last_key + 3, std::memory_order_relaxed);
+  bool any_sync = false;
+  for (const auto& cam : s.cams) {
+    last_key = std::max(last_key, cam->last_sync_key.load(std::memory_order_relaxed));
+    any_sync |= cam->sync_frames.load(std::memory_order_relaxed) > 0;
+  }
+  s.start_key.store(any_sync ? last_key + 3 : 0, std::memory_order_relaxed);
   s.start_ns.store(hostNowNs() + static_cast<std::int64_t>(2e9 / options_.frame_rate_hz), std::memory_order_relaxed);
   s.grouping.store(true, std::memory_order_release);
   return true;
@@ -597,6 +632,10 @@ bool CaptureEngine::stop() {
   return !failed();
 }
 
+bool CaptureEngine::finished() const {
+  return options_.max_sets > 0 && state_->sets.load(std::memory_order_acquire) >= options_.max_sets;
+}
+
 EngineStats CaptureEngine::stats() const {
   const State& s = *state_;
   EngineStats out;
@@ -612,6 +651,7 @@ EngineStats CaptureEngine::stats() const {
       cs.sync_frames = cam.sync_frames.load(std::memory_order_relaxed);
       cs.late = cam.late.load(std::memory_order_relaxed);
       cs.unaligned = cam.unaligned.load(std::memory_order_relaxed);
+      cs.after_end = cam.after_end.load(std::memory_order_relaxed);
       cs.implausible = cam.implausible.load(std::memory_order_relaxed);
       cs.missing = cam.missing.load(std::memory_order_relaxed);
       cs.in_dropped_sets = cam.in_dropped.load(std::memory_order_relaxed);

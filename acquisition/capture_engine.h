@@ -49,18 +49,29 @@ struct CaptureEngineOptions {
   double frame_rate_hz = 120.0;      // the rig's rate (software triggers, tolerance, keys)
   double tolerance_s = 0.0;          // Timestamp grouping; 0: half a frame period
   double set_timeout_s = 0.1;        // how long a set waits for a silent camera
-  int max_open_sets = 3;
-  int queue_sets = 3;                // sets between the assembler and the pipeline
+  // A camera may lag the others by this many frames before its set is closed without
+  // it (4 at 120 Hz: 33 ms of scheduling hiccup on a loaded host).
+  int max_open_sets = 4;
+  int queue_sets = 2;                // sets between the assembler and the pipeline
   int detection_workers = 2;
   double clock_sync_s = 0.5;         // warm-up before the first set
   // False for a source whose host timestamps are not real time (the simulator's
   // offline pacing): exposure = arrival, no clock estimate, no plausibility check;
   // TriggerSequence grouping only.
   bool estimate_clocks = true;
+  // For a source that can wait (the simulator's offline pacing, whose clock pauses
+  // until buffers come back): the assembler waits for the pipeline instead of dropping
+  // sets, keeps as many sets open as a camera has buffers (such a source runs ahead
+  // by up to its pool) and closes none by timeout. Never for real cameras: they would
+  // drop frames instead.
+  bool wait_for_pipeline = false;
   ClockSyncOptions clock;            // `ptp` is taken from each camera's configuration
   std::vector<BlobDetectorOptions> detectors;  // per camera; empty: defaults + roundness 0.75
   std::vector<ImageMask> masks;                // per camera; empty: none
   int max_blobs_per_frame = 1024;              // blob storage reserved per frame
+  // Sets to make (0: until stop()): keys from the first set's on; later frames are
+  // released and counted (after_end). finished() says when they are all made.
+  std::uint64_t max_sets = 0;
   bool IsValid(std::string* error) const;
 };
 
@@ -68,6 +79,7 @@ struct CameraEngineStats {
   std::uint64_t frames = 0;          // frames that went into sets
   std::uint64_t sync_frames = 0;     // used only for the clock warm-up
   std::uint64_t late = 0;            // arrived after their set was closed, or twice for one set (released)
+  std::uint64_t after_end = 0;       // past max_sets (released)
   std::uint64_t unaligned = 0;       // timestamp grouping: outside the tolerance of every slot (released)
   std::uint64_t implausible = 0;     // frames whose device timestamp was flagged
   std::uint64_t missing = 0;         // sets closed without this camera
@@ -105,6 +117,8 @@ class CaptureEngine {
   // already closed, joins every thread. Idempotent. Returns false when the consumer
   // threw (its message in error()).
   bool stop();
+  // With max_sets: every set has been closed (kept or dropped).
+  bool finished() const;
   // True once the consumer has thrown (the caller should stop).
   bool failed() const { return failed_.load(std::memory_order_acquire); }
   std::string error() const;

@@ -97,6 +97,11 @@ AddResult FrameAssembler::add(const AssemblerFrame& frame, std::uint64_t connect
     if (std::llabs(frame.time_ns - time_ns) > tolerance_ns_) return AddResult::Unaligned;
   }
   if (any_emitted_ && key <= last_key_) return AddResult::Late;
+  if (!have_first_key_) {
+    have_first_key_ = true;
+    first_key_ = key;
+  }
+  if (options_.max_sets > 0 && key >= first_key_ + options_.max_sets) return AddResult::AfterEnd;
   // The open set it belongs to.
   int found = -1;
   for (int i = 0; i < open_count_; ++i) {

@@ -41,6 +41,9 @@ struct AssemblerOptions {
   std::int64_t tolerance_ns = 0;  // Timestamp grouping; 0: half a frame period
   std::int64_t timeout_ns = 100'000'000;
   int max_open = 3;
+  // Sets to make at most (0: no limit): keys from the first frame's on; a frame of a
+  // later key is refused as AfterEnd.
+  std::uint64_t max_sets = 0;
   bool IsValid(std::string* error) const;
 };
 
@@ -61,7 +64,7 @@ struct AssembledSet {
   std::vector<std::int64_t> exposure_ns;  // per camera, where the bit is set
 };
 
-enum class AddResult : std::uint8_t { Accepted, Late, Duplicate, Unaligned };
+enum class AddResult : std::uint8_t { Accepted, Late, Duplicate, Unaligned, AfterEnd };
 
 class FrameAssembler {
  public:
@@ -99,6 +102,8 @@ class FrameAssembler {
   std::vector<char> seen_;
   bool any_emitted_ = false;
   std::uint64_t last_key_ = 0;
+  bool have_first_key_ = false;
+  std::uint64_t first_key_ = 0;
   bool have_origin_ = false;
   std::int64_t origin_ns_ = 0;  // first frame's exposure: slot 0's centre
   double period_ns_ = 0;

@@ -13,7 +13,12 @@
 #include "apps/calibrate.h"
 #include "apps/demo.h"
 #include "apps/fit.h"
+#include "apps/replay.h"
 #include "apps/rig_capture.h"
+#include "apps/subject_model.h"
+#include "drivers/aravis/aravis_backend.h"
+#include "drivers/usb/usb_backend.h"
+#include <fmt/format.h>
 #include "apps/simulate.h"
 #include "formats/c3d.h"
 #include "formats/rig_file.h"
@@ -226,36 +231,123 @@ int runDevicesCommand(const DevicesCommand& cmd) {
 
 struct CaptureCommand {
   std::string rig;
+  std::string backend;
+  int cameras = 4;
+  double fps = 120.0;
+  std::uint64_t seed = 1;
+  std::string pace = "realtime";
+  std::vector<std::string> outages;
+  double glitch_probability = 0.0;
+  bool quiet = false;
   CaptureOptions capture;
 };
 
-int runCaptureCommand(const CaptureCommand& cmd) {
+int runCaptureCommand(CaptureCommand cmd) {
   try {
-    const formats::Rig rig = formats::readRigFile(cmd.rig);
+    if (cmd.rig.empty() == cmd.backend.empty())
+      throw std::invalid_argument("capture: give either --rig RIG.yaml or --backend sim");
+    if (cmd.pace != "realtime" && cmd.pace != "offline")
+      throw std::invalid_argument("capture: --pace: expected realtime or offline, got '" + cmd.pace + "'");
+    formats::Rig rig;
+    sim::SimRigOptions sim_options;
     drivers::CameraManager manager;
-    registerBackends(&manager, simOptionsForRig(rig));
+    if (!cmd.backend.empty()) {
+      if (cmd.backend != "sim")
+        throw std::invalid_argument("capture: --backend: only 'sim' is a backend without a rig file (got '" +
+                                    cmd.backend + "'); real cameras need a rig file: mocap devices --write-rig");
+      rig = simulatedRig(cmd.cameras, cmd.fps);
+      sim_options.rig.cameras = cmd.cameras;
+      sim_options.trigger_rate_hz = cmd.fps;
+      sim_options.seed = cmd.seed;
+      sim_options.subject.duration_hint_s = std::max(1.0, cmd.capture.seconds);
+    } else {
+      rig = formats::readRigFile(cmd.rig);
+      sim_options = simOptionsForRig(rig);
+    }
+    sim_options.pacing = cmd.pace == "offline" ? sim::Pacing::Offline : sim::Pacing::Realtime;
+    sim_options.faults.timestamp_glitch_probability = cmd.glitch_probability;
+    for (const std::string& o : cmd.outages) {
+      sim::CameraOutage outage;
+      if (!parseOutage(o, &outage))
+        throw std::invalid_argument("capture: --outage: expected CAM:FROM_S:UNTIL_S, got '" + o + "'");
+      sim_options.faults.outages.push_back(outage);
+    }
+    std::string error;
+    if (!sim_options.IsValid(&error)) throw std::invalid_argument("capture: simulated rig: " + error);
+    auto sim_rig = std::make_shared<sim::SimRig>(sim_options);
+    manager.addBackend(std::make_unique<sim::SimBackend>(sim_rig));
+    manager.addBackend(drivers::makeAravisBackend());
+    manager.addBackend(drivers::makeUsbBackend());
+    cmd.capture.offline_source = cmd.pace == "offline";
+    cmd.capture.status_line = !cmd.quiet;
+    if (!cmd.backend.empty()) {
+      // The simulated rig is calibrated by construction, and its subject has a model.
+      cmd.capture.calibration = trueCalibration(*sim_rig);
+      cmd.capture.marker_diameter_m = sim_options.subject.marker_diameter_m;
+      cmd.capture.volume_in_world = Eigen::AlignedBox3d(
+          sim_options.rig.volume_min_in_world - Eigen::Vector3d(0.5, 0.5, 0.1),
+          sim_options.rig.volume_max_in_world + Eigen::Vector3d(0.5, 0.5, 0.5));
+      if (cmd.capture.model_path.empty()) cmd.capture.model = modelFromSubject(sim_rig->subject());
+    }
+    const std::string source = cmd.rig.empty() ? "simulated rig" : cmd.rig;
     const CaptureSummary s = captureFromRig(manager, rig, cmd.capture);
-    std::printf("mocap capture: %s -> %s: %zu cameras, %.1f s of wall time%s\n", cmd.rig.c_str(), cmd.capture.out.c_str(),
-                s.cameras.size(), s.wall_seconds, s.calibrated ? "" : " (uncalibrated)");
-    std::printf("%-10s %-24s %8s %8s %8s %10s %s\n", "camera", "id", "frames", "bad", "dropped", "centroids",
-                "disconnects");
+    std::printf("mocap capture: %s -> %s: %zu cameras, %.1f s of wall time%s\n", source.c_str(), cmd.capture.out.c_str(),
+                s.cameras.size(), s.wall_seconds, s.calibrated ? "" : " (uncalibrated: 2D only)");
+    std::printf("frame sets: %llu recorded (%llu partial), %llu dropped whole; %.1f markers per set; latency exposure "
+                "-> fitted p50 %.2f ms, p99 %.2f ms, max %.2f ms\n",
+                static_cast<unsigned long long>(s.sets), static_cast<unsigned long long>(s.partial_sets),
+                static_cast<unsigned long long>(s.dropped_sets), s.markers_per_set, s.latency_p50_ms, s.latency_p99_ms,
+                s.latency_max_ms);
+    std::printf("%-10s %-24s %8s %8s %8s %8s %8s %8s %6s %10s\n", "camera", "id", "frames", "bad", "dropped", "missing",
+                "late", "implaus.", "disc.", "drift ppm");
     bool lost = false;
     for (const CameraCaptureSummary& c : s.cameras) {
-      std::printf("%-10s %-24s %8llu %8llu %8llu %10llu %llu\n", c.name.c_str(), c.id.c_str(),
+      std::printf("%-10s %-24s %8llu %8llu %8llu %8llu %8llu %8llu %6llu %10.1f\n", c.name.c_str(), c.id.c_str(),
                   static_cast<unsigned long long>(c.frames), static_cast<unsigned long long>(c.bad_frames),
-                  static_cast<unsigned long long>(c.dropped), static_cast<unsigned long long>(c.centroids),
-                  static_cast<unsigned long long>(c.disconnects));
+                  static_cast<unsigned long long>(c.dropped), static_cast<unsigned long long>(c.missing),
+                  static_cast<unsigned long long>(c.late), static_cast<unsigned long long>(c.implausible),
+                  static_cast<unsigned long long>(c.disconnects), c.clock_drift_ppm);
       lost |= c.frames == 0;
     }
+    for (const std::string& j : s.joints) std::printf("joint %s\n", j.c_str());
+    std::printf("results digest %016llx (mocap replay %s reproduces it)\n", static_cast<unsigned long long>(s.digest),
+                cmd.capture.out.c_str());
     if (lost) {
       std::cerr << "mocap capture: a camera delivered no frame (see the table)\n";
       return 1;
     }
-  } catch (const formats::RigFileError& e) {
-    std::cerr << "mocap capture: " << e.what() << "\n";
-    return 1;
   } catch (const std::exception& e) {
     std::cerr << "mocap capture: " << e.what() << "\n";
+    return 1;
+  }
+  return 0;
+}
+
+int runReplayCommand(const ReplayOptions& options) {
+  try {
+    const ReplaySummary s = replayTake(options);
+    std::printf("mocap replay: %s: %llu frame sets (%llu partial), %llu dropped whole in the live run; %.1f markers per set\n",
+                options.take.c_str(), static_cast<unsigned long long>(s.sets),
+                static_cast<unsigned long long>(s.partial_sets), static_cast<unsigned long long>(s.dropped_sets),
+                s.markers_per_set);
+    for (const formats::TakeDamage& d : s.damage) std::printf("damage: %s\n", formats::toString(d).c_str());
+    for (const std::string& j : s.joints) std::printf("joint %s\n", j.c_str());
+    if (!s.c3d_path.empty()) std::printf("wrote %s\n", s.c3d_path.c_str());
+    std::printf("results digest %016llx", static_cast<unsigned long long>(s.digest));
+    if (!s.live_digest_known) {
+      std::printf(": the live run did not finish (no report.json), nothing to compare with\n");
+    } else if (!s.model_as_recorded) {
+      std::printf(": another model than the live run's, not compared\n");
+    } else if (s.live_digest == s.digest) {
+      std::printf(": identical to the live run's\n");
+    } else {
+      std::printf("\n");
+      std::cerr << "mocap replay: results differ from the live run's (digest "
+                << fmt::format("{:016x}", s.live_digest) << ")\n";
+      return 2;
+    }
+  } catch (const std::exception& e) {
+    std::cerr << "mocap replay: " << e.what() << "\n";
     return 1;
   }
   return 0;
@@ -298,11 +390,35 @@ int runCli(int argc, char** argv) {
   devices_cmd->add_flag("--force", devices.force, "Replace an existing rig file");
 
   CaptureCommand capture;
-  CLI::App* capture_cmd = app.add_subcommand("capture", "Record a take from the cameras of a rig file");
-  capture_cmd->add_option("--rig", capture.rig, "Rig file (rig.yaml)")->required();
+  CLI::App* capture_cmd =
+      app.add_subcommand("capture", "Capture live: frame sets, 3D markers, joints; record a take (rig file or simulated rig)");
+  capture_cmd->add_option("--rig", capture.rig, "Rig file (rig.yaml)");
+  capture_cmd->add_option("--backend", capture.backend, "sim: the simulated rig, without a rig file");
+  capture_cmd->add_option("--cameras", capture.cameras, "--backend sim: cameras on the ring")->capture_default_str();
+  capture_cmd->add_option("--fps", capture.fps, "--backend sim: trigger rate")->capture_default_str();
+  capture_cmd->add_option("--seed", capture.seed, "--backend sim: seed of the simulated world")->capture_default_str();
+  capture_cmd->add_option("--pace", capture.pace,
+                          "Simulated cameras: realtime (wall clock) or offline (the simulated clock waits for the "
+                          "pipeline: repeatable, nothing dropped)")
+      ->capture_default_str();
+  capture_cmd->add_option("--outage", capture.outages, "Simulated fault: camera CAM away from FROM_S until UNTIL_S (CAM:FROM_S:UNTIL_S)");
+  capture_cmd->add_option("--glitch-probability", capture.glitch_probability,
+                          "Simulated fault: a frame's device timestamp jumps with this probability")
+      ->capture_default_str();
+  capture_cmd->add_option("--model", capture.capture.model_path,
+                          "Subject model (model.yaml): labels and the on-line joint fit (sim default: the subject's)");
   capture_cmd->add_option("--seconds", capture.capture.seconds, "Length of the take")->capture_default_str();
   capture_cmd->add_option("--out", capture.capture.out, "Take folder to write")->required();
+  capture_cmd->add_flag("--raw", capture.capture.raw, "Also record the raw images (raw.bin)");
   capture_cmd->add_flag("--force", capture.capture.force, "Replace the rig and calibration copies in the folder");
+  capture_cmd->add_flag("--quiet", capture.quiet, "No live status line");
+
+  ReplayOptions replay;
+  CLI::App* replay_cmd =
+      app.add_subcommand("replay", "Re-run triangulation, tracking and the joint fit on a take's recorded centroids");
+  replay_cmd->add_option("take", replay.take, "Take folder")->required();
+  replay_cmd->add_option("--model", replay.model_path, "Subject model (default: the take's own)");
+  replay_cmd->add_option("--out", replay.out, "Output folder (default: TAKE/replay)");
 
   SimulateOptions simulate;
   std::string simulate_out;
@@ -401,6 +517,7 @@ int runCli(int argc, char** argv) {
   if (demo_cmd->parsed()) return runDemoCommand(demo, outages);
   if (devices_cmd->parsed()) return runDevicesCommand(devices);
   if (capture_cmd->parsed()) return runCaptureCommand(capture);
+  if (replay_cmd->parsed()) return runReplayCommand(replay);
   if (simulate_cmd->parsed()) return runSimulateCommand(simulate, simulate_out);
   if (fit_cmd->parsed()) return runFit(fit);
   if (export_cmd->parsed()) return runExportCommand(export_markers, export_trc);

@@ -14,6 +14,16 @@
 #include "acquisition/image_mask.h"
 #include "formats/calibration_file.h"
 #include "formats/centroid_recording.h"
+#include "formats/model_file.h"
+#include "acquisition/capture_engine.h"
+#include "apps/live_pipeline.h"
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+#include <unistd.h>
+
+#include <cstdio>
+#include <fstream>
 
 namespace mocap::apps {
 
@@ -73,32 +83,119 @@ OpenedRig openRig(const drivers::CameraManager& manager, const formats::Rig& rig
   return opened;
 }
 
+namespace {
+
+std::string hex64(std::uint64_t v) {
+  char text[17];
+  std::snprintf(text, sizeof text, "%016llx", static_cast<unsigned long long>(v));
+  return text;
+}
+
+// Writes PATH.tmp and renames it over PATH: a kill leaves the old file or none.
+void writeJsonAtomic(const std::filesystem::path& path, const nlohmann::json& j) {
+  const std::filesystem::path tmp = path.string() + ".tmp";
+  {
+    std::ofstream f(tmp);
+    if (!f) throw std::runtime_error(tmp.string() + ": cannot write");
+    f << j.dump(2) << "\n";
+    f.close();
+    if (!f) throw std::runtime_error(tmp.string() + ": write failed");
+  }
+  std::filesystem::rename(tmp, path);
+}
+
+std::string statusLine(double t, double seconds, const acquisition::EngineStats& e, const LiveStatus& p,
+                       double fps) {
+  std::uint64_t device_dropped = 0;
+  int away = 0;
+  for (const acquisition::CameraEngineStats& c : e.cameras) {
+    device_dropped += c.device.dropped;
+    away += !c.connected;
+  }
+  std::string line = fmt::format("{:5.1f}/{:.0f} s {:6.1f} fps | sets {} dropped {} partial {} | frames lost {}{} | "
+                                 "markers {:.1f} | latency p50 {:.1f} p99 {:.1f} ms",
+                                 t, seconds, fps, p.sets, p.dropped_sets, p.partial_sets, device_dropped,
+                                 away ? fmt::format(" ({} away)", away) : "", p.markers_per_set, p.latency_p50_ms,
+                                 p.latency_p99_ms);
+  for (const JointNow& j : p.joints) {
+    if (!j.determined) {
+      line += fmt::format(" | {} ?", j.name);
+      continue;
+    }
+    line += fmt::format(" | {} ({:.0f},{:.0f},{:.0f}) mm gap {:.1f}{}", j.name, 1e3 * j.centre_in_parent.x(),
+                        1e3 * j.centre_in_parent.y(), 1e3 * j.centre_in_parent.z(), j.rms_gap_mm,
+                        j.converged ? " ok" : "");
+  }
+  return line;
+}
+
+}  // namespace
+
+formats::Rig simulatedRig(int cameras, double fps) {
+  formats::Rig rig;
+  rig.name = "simulated rig";
+  rig.trigger.source = drivers::TriggerMode::Hardware;
+  rig.trigger.rate_hz = fps;
+  for (int c = 0; c < cameras; ++c) {
+    formats::RigCamera camera;
+    camera.name = "cam" + std::to_string(c);
+    camera.backend = "sim";
+    camera.id = "cam" + std::to_string(c);
+    camera.settings.exposure_us = std::min(500.0, 0.5e6 / fps);
+    rig.cameras.push_back(camera);
+  }
+  return rig;
+}
+
+formats::RigCalibration trueCalibration(const sim::SimRig& rig) {
+  formats::RigCalibration calibration;
+  calibration.world_frame = "floor";
+  for (const CameraModel& m : rig.cameras()) {
+    formats::CameraCalibration c;
+    c.name = m.name();
+    c.backend_id = "sim:" + m.name();
+    c.intrinsics = m.intrinsics();
+    c.has_extrinsics = true;
+    c.cam_from_world = m.camFromWorld();
+    calibration.cameras.push_back(c);
+  }
+  return calibration;
+}
+
 CaptureSummary captureFromRig(const drivers::CameraManager& manager, const formats::Rig& rig,
                               const CaptureOptions& options) {
   namespace fs = std::filesystem;
   if (!(options.seconds > 0) || !std::isfinite(options.seconds))
     throw std::invalid_argument("capture: --seconds must be > 0");
   if (options.out.empty()) throw std::invalid_argument("capture: --out: the take folder is required");
+  const auto wall_start = std::chrono::steady_clock::now();
 
   // The calibration first: a rig file that names one must have it right.
   CaptureSummary summary;
   formats::RigCalibration calibration;
-  const std::string calibration_path = rig.calibrationPath();
-  if (!calibration_path.empty()) {
+  std::string calibration_path = rig.calibrationPath();
+  if (options.calibration) {
+    calibration = *options.calibration;
+    summary.calibrated = true;
+  } else if (!calibration_path.empty()) {
     if (fs::exists(calibration_path)) {
       calibration = formats::readCalibrationFile(calibration_path);
-      for (std::size_t i = 0; i < rig.cameras.size(); ++i)
-        if (calibration.cameraIndex(rig.cameras[i].name) < 0)
-          throw formats::RigFileError(who(rig, i) + ": field 'name': the calibration " + calibration_path +
-                                      " has no camera of that name");
       summary.calibrated = true;
     } else {
       const std::string w = rig.path + ": field 'calibration': " + calibration_path +
-                            " does not exist yet; the take is recorded uncalibrated";
+                            " does not exist yet; the take is recorded uncalibrated (2D only)";
       spdlog::warn("{}", w);
       summary.warnings.push_back(w);
     }
   }
+  if (summary.calibrated)
+    for (std::size_t i = 0; i < rig.cameras.size(); ++i)
+      if (calibration.cameraIndex(rig.cameras[i].name) < 0)
+        throw formats::RigFileError(who(rig, i) + ": field 'name': the calibration " +
+                                    (calibration_path.empty() ? std::string("in use") : calibration_path) +
+                                    " has no camera of that name");
+  std::optional<formats::SubjectModel> model = options.model;
+  if (!options.model_path.empty()) model = formats::readModelFile(options.model_path);
 
   OpenedRig opened = openRig(manager, rig);
   summary.warnings.insert(summary.warnings.end(), opened.warnings.begin(), opened.warnings.end());
@@ -112,178 +209,190 @@ CaptureSummary captureFromRig(const drivers::CameraManager& manager, const forma
     const drivers::CameraConfiguration& c = cameras[i]->configuration();
     info.cameras.push_back({rig.cameras[i].name, cameras[i]->info().id, c.roi.width, c.roi.height});
   }
+
+  // The pipeline: cameras in the rig file's order.
+  PipelineConfig config;
+  config.frame_rate_hz = rig.trigger.rate_hz;
+  config.marker_diameter_m = options.marker_diameter_m;
+  if (options.volume_in_world) config.volume_in_world = *options.volume_in_world;
+  std::vector<ImageMask> masks(n);
+  if (summary.calibrated) {
+    for (std::size_t i = 0; i < n; ++i) {
+      const formats::CameraCalibration& cc =
+          calibration.cameras[static_cast<std::size_t>(calibration.cameraIndex(rig.cameras[i].name))];
+      if (!cc.has_extrinsics)
+        throw formats::RigFileError(who(rig, i) + ": the calibration has no extrinsics for it (run mocap calibrate wand)");
+      config.cameras.push_back(cc.model());
+      masks[i] = cc.mask;
+    }
+  }
+  if (model) {
+    config.model = model;
+    config.model_path = options.model_path.empty() ? "the simulated subject's model" : options.model_path;
+  }
+  acquisition::CaptureEngineOptions engine_options;
+  engine_options.grouping = options.grouping;
+  for (const auto& c : cameras)
+    if (c->configuration().trigger_mode == drivers::TriggerMode::FreeRun)
+      engine_options.grouping = acquisition::Grouping::Timestamp;
+  engine_options.frame_rate_hz = rig.trigger.rate_hz;
+  engine_options.masks = masks;
+  engine_options.estimate_clocks = !options.offline_source;
+  engine_options.wait_for_pipeline = options.offline_source;
+  if (options.offline_source) engine_options.grouping = acquisition::Grouping::TriggerSequence;
+  engine_options.max_sets = static_cast<std::uint64_t>(std::max(1LL, std::llround(options.seconds * rig.trigger.rate_hz)));
+
   // Nothing is written until every refusal has been checked: a folder that holds a
   // take is refused by the writer (whatever --force says), and copies of the rig and
   // calibration files are only replaced with --force.
-  const fs::path rig_copy_path = fs::path(options.out) / "rig.yaml";
-  const fs::path calibration_copy_path = fs::path(options.out) / "calibration.yaml";
+  const fs::path out(options.out);
+  const fs::path rig_copy_path = out / "rig.yaml";
+  const fs::path calibration_copy_path = out / "calibration.yaml";
   if (!options.force)
     for (const fs::path& p : {rig_copy_path, calibration_copy_path})
       if (fs::exists(p))
         throw formats::RigFileError(p.string() + ": exists already (--force replaces it when the folder holds no take)");
-  fs::create_directories(options.out);
+  fs::create_directories(out);
   formats::CentroidRecordingWriter writer(options.out, info);  // refuses a folder that holds a take
 
   // The take keeps what it was recorded with: the rig file (pointing at the copy of
-  // the calibration beside it) and the calibration.
+  // the calibration beside it), the calibration, the model and the pipeline's settings.
   formats::Rig rig_copy = rig;
   rig_copy.calibration = summary.calibrated ? "calibration.yaml" : "";
   formats::writeRigFile(rig_copy_path.string(), rig_copy, options.force);
-  if (summary.calibrated)
-    fs::copy_file(calibration_path, calibration_copy_path,
-                  options.force ? fs::copy_options::overwrite_existing : fs::copy_options::none);
+  if (summary.calibrated) formats::writeCalibrationFile(calibration_copy_path.string(), calibration, options.force);
+  if (model) formats::writeModelFile((out / "model.yaml").string(), *model);
+  nlohmann::json pipeline_json = toJson(config);
+  pipeline_json["format"] = "mocaprig-pipeline";
+  pipeline_json["version"] = 1;
+  pipeline_json["grouping"] = std::string(acquisition::toString(engine_options.grouping));
+  pipeline_json["calibrated"] = summary.calibrated;
+  pipeline_json["model"] = model ? "model.yaml" : "";
+  writeJsonAtomic(out / "pipeline.json", pipeline_json);
+  std::unique_ptr<formats::RawFrameWriter> raw;
+  if (options.raw) raw = std::make_unique<formats::RawFrameWriter>(options.out, static_cast<int>(n));
 
-  std::vector<ImageMask> masks(n);
-  if (summary.calibrated)
-    for (std::size_t i = 0; i < n; ++i)
-      masks[i] = calibration.cameras[static_cast<std::size_t>(calibration.cameraIndex(rig.cameras[i].name))].mask;
-
+  LivePipeline pipeline(config, &writer, raw.get());
+  std::vector<drivers::Camera*> pointers;
+  for (auto& c : cameras) pointers.push_back(c.get());
+  acquisition::CaptureEngine engine(pointers, engine_options, &pipeline);
   std::string error;
-  const auto t0 = std::chrono::steady_clock::now();
-  for (std::size_t i = 0; i < n; ++i)
-    if (!cameras[i]->start(&error)) {
-      for (auto& c : cameras) c->stop();
-      throw formats::RigFileError(who(rig, i) + ": cannot start it: " + error);
+  if (!engine.start(&error)) throw formats::RigFileError(rig.path + ": cannot start the capture: " + error);
+  const auto capture_start = std::chrono::steady_clock::now();
+  const bool tty = options.status_line && ::isatty(2);
+  auto last_print = capture_start - std::chrono::seconds(10);
+  std::uint64_t last_sets = 0;
+  auto last_rate_time = capture_start;
+  double fps = 0;
+  for (;;) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    pipeline.tick();
+    const auto now = std::chrono::steady_clock::now();
+    const double t = std::chrono::duration<double>(now - capture_start).count();
+    const LiveStatus status = pipeline.status();
+    if (now - last_rate_time >= std::chrono::milliseconds(500)) {
+      fps = static_cast<double>(status.sets + status.dropped_sets - last_sets) /
+            std::chrono::duration<double>(now - last_rate_time).count();
+      last_sets = status.sets + status.dropped_sets;
+      last_rate_time = now;
     }
-
-  // Arming: a camera takes a moment after AcquisitionStart before it answers
-  // triggers (Aravis's fake GigE Vision camera ~50 ms; triggers sent earlier merge
-  // into one frame). One trigger per software-triggered camera, waited for and not
-  // recorded, proves it ready; the recorded sequence starts after it.
-  std::vector<std::uint64_t> sequence_origin(n, 0);
-  for (std::size_t i = 0; i < n; ++i) {
-    if (cameras[i]->configuration().trigger_mode != drivers::TriggerMode::Software) continue;
-    drivers::FrameBuffer* armed = nullptr;
-    for (int attempt = 0; attempt < 10 && !armed; ++attempt) {
-      if (!cameras[i]->trigger()) break;
-      armed = cameras[i]->waitFrame(std::chrono::milliseconds(200));
+    // One line: refreshed in place on a terminal, once a second into a log.
+    if (options.status_line && now - last_print >= (tty ? std::chrono::milliseconds(250) : std::chrono::seconds(1))) {
+      last_print = now;
+      const std::string line = statusLine(t, options.seconds, engine.stats(), status, fps);
+      if (tty)
+        std::fprintf(stderr, "\r%s\x1b[K", line.c_str());
+      else
+        std::fprintf(stderr, "%s\n", line.c_str());
     }
-    if (!armed) {
-      for (auto& c : cameras) c->stop();
-      throw formats::RigFileError(who(rig, i) + ": no frame for a software trigger within 2 s");
-    }
-    sequence_origin[i] = armed->metadata().trigger_sequence + 1;
-    cameras[i]->release(armed);
-    // A trigger that merged with the one answered may still bring a frame.
-    while (drivers::FrameBuffer* late = cameras[i]->waitFrame(std::chrono::milliseconds(50))) {
-      sequence_origin[i] = late->metadata().trigger_sequence + 1;
-      cameras[i]->release(late);
-    }
+    if (engine.failed() || engine.finished()) break;
+    // Cameras that stopped delivering: the take ends anyway, a little after its time.
+    if (!options.offline_source && t >= options.seconds + 2.0) break;
   }
-
-  // Software trigger: this thread plays the rig's trigger at its rate.
-  const auto triggers = static_cast<std::uint64_t>(std::llround(options.seconds * rig.trigger.rate_hz));
-  std::atomic<bool> triggering_done{true};
-  std::thread trigger_thread;
-  bool any_software = false;
-  for (auto& c : cameras) any_software |= c->configuration().trigger_mode == drivers::TriggerMode::Software;
-  if (any_software) {
-    triggering_done = false;
-    trigger_thread = std::thread([&] {
-      const auto period = std::chrono::duration<double>(1.0 / rig.trigger.rate_hz);
-      const auto start = std::chrono::steady_clock::now();
-      for (std::uint64_t k = 0; k < triggers; ++k) {
-        for (auto& c : cameras)
-          if (c->configuration().trigger_mode == drivers::TriggerMode::Software && !c->trigger())
-            spdlog::warn("capture: {} refused software trigger {}", c->info().id, k);
-        std::this_thread::sleep_until(start + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                                  period * static_cast<double>(k + 1)));
-      }
-      triggering_done = true;
-    });
-  }
-
-  std::mutex writer_mutex;
-  std::exception_ptr failure;
-  summary.cameras.resize(n);
-  std::vector<std::thread> consumers;
-  for (std::size_t i = 0; i < n; ++i) {
-    consumers.emplace_back([&, i] {
-      drivers::Camera& camera = *cameras[i];
-      CameraCaptureSummary& s = summary.cameras[i];
-      s.name = rig.cameras[i].name;
-      s.id = camera.info().id;
-      const drivers::CameraConfiguration& config = camera.configuration();
-      BlobDetectorOptions o = defaultBlobOptions(config.pixel_format);
-      o.min_intensity_roundness = 0.75;  // merged pairs give centroids between markers (demo.cc)
-      BlobDetector detector(o);
-      std::vector<Blob> blobs;
-      formats::CentroidRecord record;
-      record.camera = static_cast<int>(i);
-      const std::uint64_t target = config.trigger_mode == drivers::TriggerMode::FreeRun
-                                       ? static_cast<std::uint64_t>(std::llround(options.seconds * config.frame_rate_hz))
-                                       : triggers;
-      std::int64_t first_device_ns = 0;
-      bool first = true;
-      auto last_frame = std::chrono::steady_clock::now();
-      try {
-        while (true) {
-          drivers::FrameBuffer* buffer = camera.waitFrame(std::chrono::milliseconds(200));
-          const auto now = std::chrono::steady_clock::now();
-          if (!buffer) {
-            if (triggering_done && now - last_frame > std::chrono::seconds(2)) {
-              spdlog::warn("{}: no frame for 2 s, giving up on it", who(rig, i));
-              break;
-            }
-            continue;
-          }
-          last_frame = now;
-          const drivers::FrameMetadata& meta = buffer->metadata();
-          if (meta.trigger_sequence < sequence_origin[i]) {  // answers an arming trigger
-            camera.release(buffer);
-            continue;
-          }
-          if (first) first_device_ns = meta.device_timestamp_ns;
-          first = false;
-          const bool past_end =
-              config.trigger_mode == drivers::TriggerMode::FreeRun
-                  ? (meta.device_timestamp_ns - first_device_ns) >=
-                        static_cast<std::int64_t>((static_cast<double>(target) - 0.5) / config.frame_rate_hz * 1e9)
-                  : meta.trigger_sequence - sequence_origin[i] >= target;
-          if (past_end) {
-            camera.release(buffer);
-            break;
-          }
-          record.status = static_cast<std::uint8_t>(meta.status);
-          record.frame_id = meta.frame_id;
-          record.trigger_sequence = meta.trigger_sequence - sequence_origin[i];
-          record.device_timestamp_ns = meta.device_timestamp_ns;
-          record.host_timestamp_ns = meta.host_timestamp_ns;
-          record.centroids.clear();
-          if (meta.status == drivers::FrameStatus::Success) {
-            detector.detect(buffer->image(), &blobs);
-            removeMaskedBlobs(masks[i], &blobs);
-            for (const Blob& b : blobs)
-              record.centroids.push_back({b.x, b.y, static_cast<float>(b.area_px), static_cast<float>(b.intensity)});
-          } else {
-            ++s.bad_frames;
-          }
-          camera.release(buffer);  // `meta` is cleared from here on
-          {
-            std::lock_guard lock(writer_mutex);
-            writer.write(record);
-          }
-          ++s.frames;
-          s.centroids += record.centroids.size();
-          if (config.trigger_mode == drivers::TriggerMode::Software && record.trigger_sequence + 1 >= target) break;
-        }
-      } catch (...) {
-        std::lock_guard lock(writer_mutex);
-        if (!failure) failure = std::current_exception();
-      }
-    });
-  }
-  for (auto& t : consumers) t.join();
-  if (trigger_thread.joinable()) trigger_thread.join();
-  for (std::size_t i = 0; i < n; ++i) {
-    cameras[i]->stop();
-    const drivers::CameraCounters k = cameras[i]->counters();
-    summary.cameras[i].dropped = k.dropped;
-    summary.cameras[i].disconnects = k.disconnects;
-  }
+  const bool ok = engine.stop();
+  if (tty) std::fprintf(stderr, "\n");
+  if (!ok) throw std::runtime_error(options.out + ": the pipeline failed: " + engine.error());
   writer.close();
-  summary.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  if (failure) std::rethrow_exception(failure);
+  if (raw) raw->close();
+
+  // The end of the take: the 3D markers as C3D and the report.
+  const std::vector<JointNow> joints = pipeline.core().finish();
+  if (pipeline.core().calibrated()) formats::writeC3d((out / "markers.c3d").string(), pipeline.core().c3d());
+  const acquisition::EngineStats stats = engine.stats();
+  const LiveStatus status = pipeline.status();
+  nlohmann::json report;
+  report["format"] = "mocaprig-take-report";
+  report["version"] = 1;
+  report["sets"] = status.sets;
+  report["dropped_sets"] = status.dropped_sets;
+  report["partial_sets"] = status.partial_sets;
+  report["markers_per_set"] = pipeline.core().markersPerSet();
+  report["results_digest"] = hex64(pipeline.core().digest());
+  report["latency"] = pipeline.latencyReport();
+  report["cameras"] = nlohmann::json::array();
+  summary.sets = status.sets;
+  summary.dropped_sets = status.dropped_sets;
+  summary.partial_sets = status.partial_sets;
+  summary.markers_per_set = pipeline.core().markersPerSet();
+  summary.digest = pipeline.core().digest();
+  const nlohmann::json latency = pipeline.latencyReport();
+  summary.latency_p50_ms = latency["from_exposure"]["fitted"]["p50_ms"].get<double>();
+  summary.latency_p99_ms = latency["from_exposure"]["fitted"]["p99_ms"].get<double>();
+  summary.latency_max_ms = latency["from_exposure"]["fitted"]["max_ms"].get<double>();
+  for (std::size_t i = 0; i < n; ++i) {
+    const acquisition::CameraEngineStats& c = stats.cameras[i];
+    CameraCaptureSummary cs;
+    cs.name = rig.cameras[i].name;
+    cs.id = cameras[i]->info().id;
+    cs.frames = c.frames;
+    cs.bad_frames = c.device.incomplete;
+    cs.dropped = c.device.dropped;
+    cs.missing = c.missing;
+    cs.in_dropped_sets = c.in_dropped_sets;
+    cs.late = c.late + c.unaligned;
+    cs.implausible = c.implausible;
+    cs.disconnects = c.disconnects;
+    cs.clock_drift_ppm = c.clock.drift_ppm;
+    summary.cameras.push_back(cs);
+    report["cameras"].push_back({{"name", cs.name},
+                                 {"id", cs.id},
+                                 {"frames_in_sets", c.frames},
+                                 {"frames_delivered", c.device.delivered},
+                                 {"incomplete", c.device.incomplete},
+                                 {"dropped_by_device", c.device.dropped},
+                                 {"underruns", c.device.underruns},
+                                 {"missing_from_sets", c.missing},
+                                 {"in_dropped_sets", c.in_dropped_sets},
+                                 {"late", c.late},
+                                 {"after_end", c.after_end},
+                                 {"unaligned", c.unaligned},
+                                 {"implausible_timestamps", c.implausible},
+                                 {"clock_warmup_frames", c.sync_frames},
+                                 {"disconnects", c.disconnects},
+                                 {"clock", {{"valid", c.clock.valid},
+                                            {"drift_ppm", c.clock.drift_ppm},
+                                            {"drift_fitted", c.clock.drift_fitted},
+                                            {"offset_ns", c.clock.offset_ns},
+                                            {"latency_mean_ms", c.clock.latency_mean_ns / 1e6},
+                                            {"resets", c.clock.resets}}}});
+  }
+  report["joints"] = nlohmann::json::array();
+  for (const JointNow& j : joints) {
+    nlohmann::json o{{"name", j.name}, {"type", j.type}, {"determined", j.determined}, {"converged", j.converged}};
+    if (j.determined) {
+      o["centre_in_parent_mm"] = {1e3 * j.centre_in_parent.x(), 1e3 * j.centre_in_parent.y(), 1e3 * j.centre_in_parent.z()};
+      o["parent"] = j.parent;
+      o["rms_gap_mm"] = j.rms_gap_mm;
+      o["range_of_motion_deg"] = j.range_of_motion_deg;
+    } else {
+      o["why"] = j.error;
+    }
+    report["joints"].push_back(o);
+    summary.joints.push_back(describe(j));
+  }
+  summary.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
+  report["wall_seconds"] = summary.wall_seconds;
+  writeJsonAtomic(out / "report.json", report);
   return summary;
 }
 

@@ -1,9 +1,8 @@
 // The rig file put to work: open and configure its cameras through the registered
 // backends, and record a take from them (`mocap capture --rig rig.yaml`).
 //
-// The recording here is the straightforward one: a consumer thread per camera
-// detects blobs and appends each frame's centroids to the take. The acquisition
-// engine (frame sets, clocks, back-pressure, live pipeline) builds on it.
+// The recording goes through the acquisition engine (acquisition/capture_engine.h)
+// and the live pipeline (apps/live_pipeline.h).
 #pragma once
 
 #include <cstdint>
@@ -11,7 +10,12 @@
 #include <string>
 #include <vector>
 
+#include <optional>
+
+#include "acquisition/frame_assembler.h"
 #include "drivers/camera_manager.h"
+#include "formats/calibration_file.h"
+#include "formats/model_file.h"
 #include "formats/rig_file.h"
 #include "sim_devices/sim_backend.h"
 
@@ -33,19 +37,36 @@ struct OpenedRig {
 OpenedRig openRig(const drivers::CameraManager& manager, const formats::Rig& rig);
 
 struct CaptureOptions {
-  double seconds = 5.0;
-  std::string out;     // the take folder; must not hold a take yet
-  bool force = false;  // replace rig/calibration copies in a folder without a take (never a take)
+  double seconds = 5.0;  // wall time; with an offline source, rig time (sets = seconds x rate)
+  std::string out;       // the take folder; must not hold a take yet
+  bool force = false;    // replace rig/calibration copies in a folder without a take (never a take)
+  std::string model_path;  // the subject's model: labels and on-line joint fit ("" = unlabelled)
+  std::optional<formats::SubjectModel> model;  // used when model_path is empty
+  bool raw = false;        // also record every good frame's pixels (raw.bin)
+  bool status_line = false;  // one refreshing status line on stderr
+  // The cameras are the simulator's with offline pacing (its clock waits for us): no
+  // clock estimate, and the engine waits for the pipeline instead of dropping sets.
+  bool offline_source = false;
+  // Calibration to use instead of the rig file's (the simulated rig's true cameras).
+  std::optional<formats::RigCalibration> calibration;
+  double marker_diameter_m = 0.014;
+  std::optional<Eigen::AlignedBox3d> volume_in_world;  // markers outside are refused
+  acquisition::Grouping grouping = acquisition::Grouping::TriggerSequence;  // Timestamp when any camera free-runs
 };
 
 struct CameraCaptureSummary {
   std::string name;
   std::string id;
-  std::uint64_t frames = 0;     // records written
-  std::uint64_t bad_frames = 0; // of those, not good (their status is recorded)
-  std::uint64_t dropped = 0;    // never reached us (the driver's counters)
+  std::uint64_t frames = 0;        // frames recorded in sets
+  std::uint64_t bad_frames = 0;    // of those, not good (their status is recorded)
+  std::uint64_t dropped = 0;       // never reached us (the driver's counters)
+  std::uint64_t missing = 0;       // sets recorded without this camera
+  std::uint64_t in_dropped_sets = 0;
+  std::uint64_t late = 0;          // arrived after their set closed (+ unaligned)
+  std::uint64_t implausible = 0;   // flagged device timestamps
   std::uint64_t centroids = 0;
   std::uint64_t disconnects = 0;
+  double clock_drift_ppm = 0;
 };
 
 struct CaptureSummary {
@@ -53,15 +74,29 @@ struct CaptureSummary {
   std::vector<std::string> warnings;
   double wall_seconds = 0;
   bool calibrated = false;  // the rig's calibration was found and copied into the take
+  std::uint64_t sets = 0, dropped_sets = 0, partial_sets = 0;
+  double markers_per_set = 0;
+  double latency_p50_ms = 0, latency_p99_ms = 0, latency_max_ms = 0;  // exposure -> fitted
+  std::uint64_t digest = 0;  // of the pipeline's results (replay reproduces it)
+  std::vector<std::string> joints;  // "name: x y z mm (converged)" lines
 };
 
-// Records `options.seconds` of every camera of the rig into options.out: take.json
-// and centroids.bin (formats/centroid_recording.h), with a copy of the rig file and
-// of its calibration (whose masks are applied to the blobs). Hardware-triggered
-// cameras stop at trigger seconds * rate; software-triggered ones are first armed
-// (one trigger answered, not recorded), then triggered here at the rig's rate; free-running ones stop when their device clock has run
-// `seconds`. A camera that delivers nothing for 2 s is given up on (and reported).
+// Records a take from every camera of the rig through the acquisition engine and the
+// live pipeline (apps/live_pipeline.h) into options.out:
+//   take.json, centroids.bin (every frame set and dropped run, checksummed chunks),
+//   rig.yaml and calibration.yaml (copies), model.yaml (when given), pipeline.json
+//   (what replay needs), raw.bin (--raw), and at the end markers.c3d and report.json.
+// Hardware- and software-triggered rigs make sets by trigger sequence (the engine
+// plays software triggers at the rig's rate); free-running cameras by timestamps.
+// A camera that cannot be opened, configured or started throws formats::RigFileError
+// naming the rig file, the camera and the field; nothing is written before every
+// refusal has been checked.
 CaptureSummary captureFromRig(const drivers::CameraManager& manager, const formats::Rig& rig,
                               const CaptureOptions& options);
+
+// The rig of `mocap capture --backend sim`: cameras sim:cam0..N-1, hardware trigger at fps.
+formats::Rig simulatedRig(int cameras, double fps);
+// The simulated rig's true cameras as a calibration (names cam0..), masks empty.
+formats::RigCalibration trueCalibration(const sim::SimRig& rig);
 
 }  // namespace mocap::apps

@@ -101,7 +101,8 @@ TEST(AravisCapture, RigFileCapturesTheFakeGigECameraBlobForBlob) {
     const formats::CentroidRecord& r = take.records[k];
     SCOPED_TRACE("record " + std::to_string(k));
     EXPECT_EQ(r.status, 0);
-    EXPECT_EQ(r.trigger_sequence, k);
+    // Sets start after the engine's clock warm-up: consecutive triggers from there.
+    EXPECT_EQ(r.trigger_sequence, take.records[0].trigger_sequence + k);
     if (k > 0) {
       EXPECT_EQ(r.frame_id, previous + 1);  // consecutive ids
     }

@@ -80,7 +80,7 @@ TEST(CaptureCommand, RecordsATakeThatReconstructsTheSubject) {
                                                                 "  - {name: cam0, backend: sim, id: cam0, exposure_us: 400}\n"
                                                                 "  - {name: cam1, backend: sim, id: cam1}\n"
                                                                 "  - {name: cam2, backend: sim, id: cam2}\n"
-                                                                "  - {name: cam3, backend: sim, id: cam3, buffers: 4}\n");
+                                                                "  - {name: cam3, backend: sim, id: cam3, buffers: 12}\n");
   const formats::Rig rig = formats::readRigFile(rig_path);
   const sim::SimRig truth(apps::simOptionsForRig(rig));
   formats::RigCalibration calibration;
@@ -99,7 +99,7 @@ TEST(CaptureCommand, RecordsATakeThatReconstructsTheSubject) {
   }
   formats::writeCalibrationFile(dir + "/calibration.yaml", calibration);
 
-  const CommandResult r = mocap("capture --rig " + rig_path + " --seconds 1 --out " + dir + "/take");
+  const CommandResult r = mocap("capture --pace offline --quiet --rig " + rig_path + " --seconds 1 --out " + dir + "/take");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_EQ(r.output.find("uncalibrated"), std::string::npos) << r.output;
   EXPECT_TRUE(fs::exists(dir + "/take/calibration.yaml"));
@@ -171,7 +171,7 @@ TEST(CaptureCommand, AdjustedSettingWarnsWithTheValueUsed) {
                                                            "cameras:\n"
                                                            "  - {name: a, backend: sim, id: cam0, exposure_us: 5000000}\n"
                                                            "  - {name: b, backend: sim, id: cam1}\n");
-  const CommandResult r = mocap("capture --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
+  const CommandResult r = mocap("capture --pace offline --quiet --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("camera 0 (a, sim:cam0): field 'exposure_us' adjusted"), std::string::npos) << r.output;
   // The simulated camera's exposure must also fit the 120 Hz frame period.
@@ -183,7 +183,7 @@ TEST(CaptureCommand, NeverWritesOverATakeOrItsFiles) {
   const std::string dir = freshDir("capture_refuses");
   const std::string rig = writeFile(dir + "/rig.yaml", std::string(kRigHead) +
                                                            "cameras:\n  - {name: a, backend: sim, id: cam0}\n");
-  CommandResult r = mocap("capture --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
+  CommandResult r = mocap("capture --pace offline --quiet --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   const auto take_size = fs::file_size(dir + "/take/centroids.bin");
   std::ofstream(dir + "/take/rig.yaml", std::ios::app) << "# the user's note\n";
@@ -213,13 +213,13 @@ TEST(CaptureCommand, MissingCameraOrCalibrationMismatchIsAnError) {
   const std::string dir = freshDir("capture_missing");
   std::string rig = writeFile(dir + "/rig.yaml", std::string(kRigHead) +
                                                      "cameras:\n  - {name: a, backend: sim, id: nosuch}\n");
-  CommandResult r = mocap("capture --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
+  CommandResult r = mocap("capture --pace offline --quiet --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
   EXPECT_EQ(r.exit_code, 1) << r.output;
   EXPECT_NE(r.output.find("camera 0 (a, sim:nosuch): cannot open it"), std::string::npos) << r.output;
 
   rig = writeFile(dir + "/rig2.yaml", std::string(kRigHead) +
                                           "cameras:\n  - {name: a, backend: gopro, id: cam0}\n");
-  r = mocap("capture --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
+  r = mocap("capture --pace offline --quiet --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
   EXPECT_EQ(r.exit_code, 1) << r.output;
   EXPECT_NE(r.output.find("camera 0 (a, gopro:cam0)"), std::string::npos) << r.output;
 
@@ -237,13 +237,13 @@ TEST(CaptureCommand, MissingCameraOrCalibrationMismatchIsAnError) {
   rig = writeFile(dir + "/rig3.yaml", std::string(kRigHead) +
                                           "calibration: calibration.yaml\n"
                                           "cameras:\n  - {name: a, backend: sim, id: cam0}\n");
-  r = mocap("capture --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
+  r = mocap("capture --pace offline --quiet --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
   EXPECT_EQ(r.exit_code, 1) << r.output;
   EXPECT_NE(r.output.find("camera 0 (a, sim:cam0): field 'name': the calibration"), std::string::npos) << r.output;
 
   // A broken rig file is reported by the reader (file, field).
   rig = writeFile(dir + "/rig4.yaml", "format: mocaprig-rig\nversion: 7\n");
-  r = mocap("capture --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
+  r = mocap("capture --pace offline --quiet --rig " + rig + " --seconds 0.25 --out " + dir + "/take");
   EXPECT_EQ(r.exit_code, 1) << r.output;
   EXPECT_NE(r.output.find(rig + ": field 'version'"), std::string::npos) << r.output;
 }

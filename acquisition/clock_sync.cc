@@ -36,6 +36,7 @@ ClockSync::ClockSync(ClockSyncOptions options) : options_(options) {
   std::string error;
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
   bins_.resize(static_cast<std::size_t>(options_.bins));
+  residuals_.reserve(bins_.size());
 }
 
 void ClockSync::reset() {
@@ -120,17 +121,44 @@ void ClockSync::refit() {
   }
   if (n < 2) return;
   if (!options_.ptp && max_x - min_x >= options_.min_drift_span_s * 1e9) {
-    const double mx = sx / n, my = sy / n;
-    double sxx = 0, sxy = 0;
-    for (const Bin& b : bins_) {
-      if (b.index < 0) continue;
-      sxx += (b.x - mx) * (b.x - mx);
-      sxy += (b.x - mx) * (b.y - my);
-    }
-    const double slope = sxy / sxx;
-    if (std::abs(slope) * 1e6 <= options_.max_drift_ppm) {
-      slope_minus_one_ = slope;
-      estimate_.drift_fitted = true;
+    // Least squares through the bins' minima, then again through the lower half of
+    // them: a bin whose fastest frame was still slow (the host was busy for all of
+    // it) sits above the envelope and would tilt the line.
+    auto fit = [&](double max_residual, double slope0, double intercept0, double* slope_out) {
+      double n = 0, sx = 0, sy = 0;
+      for (const Bin& b : bins_) {
+        if (b.index < 0 || b.y - (intercept0 + slope0 * b.x) > max_residual) continue;
+        sx += b.x, sy += b.y, n += 1;
+      }
+      if (n < 2) return false;
+      const double mx = sx / n, my = sy / n;
+      double sxx = 0, sxy = 0;
+      for (const Bin& b : bins_) {
+        if (b.index < 0 || b.y - (intercept0 + slope0 * b.x) > max_residual) continue;
+        sxx += (b.x - mx) * (b.x - mx);
+        sxy += (b.x - mx) * (b.y - my);
+      }
+      if (!(sxx > 0)) return false;
+      *slope_out = sxy / sxx;
+      return true;
+    };
+    double slope = 0;
+    if (fit(std::numeric_limits<double>::infinity(), 0, 0, &slope)) {
+      double c = std::numeric_limits<double>::infinity();
+      residuals_.clear();
+      for (const Bin& b : bins_)
+        if (b.index >= 0) c = std::min(c, b.y - slope * b.x);
+      for (const Bin& b : bins_)
+        if (b.index >= 0) residuals_.push_back(b.y - (c + slope * b.x));
+      std::nth_element(residuals_.begin(), residuals_.begin() + static_cast<std::ptrdiff_t>(residuals_.size() / 2),
+                       residuals_.end());
+      const double median = residuals_[residuals_.size() / 2];
+      double refined = slope;
+      if (fit(median, slope, c, &refined)) slope = refined;
+      if (std::abs(slope) * 1e6 <= options_.max_drift_ppm) {
+        slope_minus_one_ = slope;
+        estimate_.drift_fitted = true;
+      }
     }
   }
   // The line passes through the lowest of the bins' minima.

@@ -17,8 +17,11 @@
 // that floor, so sets aligned on f agree to the floor's differences.
 //
 // The rate is fitted only once the bins span `min_drift_span_s` (a crystal's 20-50 ppm
-// moves the mapping by < 0.2 ms over 4 s; fitting a rate over a shorter span would add
-// more error than it removes); before that drift is 0. A camera on PTP (IEEE 1588)
+// moves the mapping by < 0.5 ms over 10 s, well inside a set's tolerance; over a
+// shorter span the minima's scatter on a busy host — a millisecond — would give a rate
+// error of hundreds of ppm); before that drift is 0. The fit goes through the lower
+// half of the bins' minima (a bin during which the host was busy throughout sits above
+// the envelope). A camera on PTP (IEEE 1588)
 // timestamps on the network's shared clock: no drift is fitted for it, only the offset.
 //
 // Plausibility (check()): a device timestamp that does not increase, that maps to after
@@ -39,10 +42,10 @@
 namespace mocap::acquisition {
 
 struct ClockSyncOptions {
-  double bin_s = 0.25;               // device time per envelope bin
-  int bins = 64;                     // bins kept (16 s at 0.25 s)
-  double min_drift_span_s = 4.0;     // fit the rate once the bins span this much
-  double max_drift_ppm = 1000.0;     // a fitted rate beyond this is refused (kept at the last one)
+  double bin_s = 0.5;                // device time per envelope bin
+  int bins = 64;                     // bins kept (32 s at 0.5 s)
+  double min_drift_span_s = 10.0;    // fit the rate once the bins span this much
+  double max_drift_ppm = 300.0;      // a fitted rate beyond this is refused (crystals: +-50 ppm)
   std::int64_t max_latency_ns = 1'000'000'000;  // exposure before arrival by more: implausible
   // Exposure after arrival by more: implausible. Less is normal while the estimate
   // settles (a frame faster than any before lowers the envelope), so this is loose.
@@ -96,6 +99,7 @@ class ClockSync {
   ClockSyncOptions options_;
   ClockEstimate estimate_;
   std::vector<Bin> bins_;  // ring, by bin index
+  std::vector<double> residuals_;  // scratch of refit(), reserved
   std::int64_t d0_ = 0, h0_ = 0;  // reference point: the first frame after a reset
   std::int64_t last_device_ns_ = 0;
   double slope_minus_one_ = 0.0;  // fitted drift (dimensionless)

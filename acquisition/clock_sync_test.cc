@@ -31,7 +31,7 @@ TEST(ClockSync, RecoversDriftToAFewPpmAndMapsExposureToTheLatencyFloor) {
   SimClock sim;
   ClockSync sync;
   const double rate = 120;
-  for (int k = 0; k < 20 * 120; ++k) {
+  for (int k = 0; k < 30 * 120; ++k) {
     const double t = k / rate;
     ASSERT_EQ(sync.add(sim.device(t), sim.arrival(t)), TimestampVerdict::Plausible) << k;
   }
@@ -41,7 +41,7 @@ TEST(ClockSync, RecoversDriftToAFewPpmAndMapsExposureToTheLatencyFloor) {
   // The host clock runs 1 / (1 + drift) device seconds per second: drift(host per device) = -30 ppm.
   EXPECT_NEAR(e.drift_ppm, -30.0, 3.0);
   // The mapping lands on exposure + the latency floor, to within the floor's spread.
-  const double t = 19.5;
+  const double t = 29.5;
   const double error_us = (sync.toHost(sim.device(t)) - sim.exposureOnHost(t + sim.latency_floor_s)) / 1e3;
   EXPECT_NEAR(error_us, 0.0, 60.0);
   EXPECT_NEAR(e.latency_mean_ns / 1e6, 0.5, 0.15);  // the spread above the floor
@@ -50,13 +50,30 @@ TEST(ClockSync, RecoversDriftToAFewPpmAndMapsExposureToTheLatencyFloor) {
 
 TEST(ClockSync, LeavesDriftAtZeroUntilTheBinsSpanTheMinimum) {
   SimClock sim;
-  ClockSync sync;  // min_drift_span_s = 4
-  for (int k = 0; k < 3 * 120; ++k) sync.add(sim.device(k / 120.0), sim.arrival(k / 120.0));
+  ClockSync sync;  // min_drift_span_s = 10
+  for (int k = 0; k < 8 * 120; ++k) sync.add(sim.device(k / 120.0), sim.arrival(k / 120.0));
   EXPECT_FALSE(sync.estimate().drift_fitted);
   EXPECT_EQ(sync.estimate().drift_ppm, 0.0);
-  // Still good to the drift over the span (30 ppm x 3 s = 90 us) plus the spread.
-  const double t = 2.9;
-  EXPECT_NEAR((sync.toHost(sim.device(t)) - sim.exposureOnHost(t + sim.latency_floor_s)) / 1e3, 0.0, 200.0);
+  // Still good to the drift over the span (30 ppm x 8 s = 240 us) plus the spread.
+  const double t = 7.9;
+  EXPECT_NEAR((sync.toHost(sim.device(t)) - sim.exposureOnHost(t + sim.latency_floor_s)) / 1e3, 0.0, 300.0);
+}
+
+TEST(ClockSync, ABusyHostDoesNotTiltTheRate) {
+  // One bin in four the host is busy throughout: every frame of it 3-8 ms late.
+  SimClock sim;
+  ClockSync sync;
+  std::mt19937_64 rng(11);
+  std::uniform_real_distribution<double> busy(3e-3, 8e-3);
+  for (int k = 0; k < 30 * 120; ++k) {
+    const double t = k / 120.0;
+    const bool busy_bin = static_cast<int>(t / 0.5) % 4 == 1;
+    std::int64_t arrival = sim.arrival(t);
+    if (busy_bin) arrival += static_cast<std::int64_t>(busy(rng) * 1e9);
+    sync.add(sim.device(t), arrival);
+  }
+  ASSERT_TRUE(sync.estimate().drift_fitted);
+  EXPECT_NEAR(sync.estimate().drift_ppm, -30.0, 5.0);
 }
 
 TEST(ClockSync, FlagsJumpsAndBackwardsTimestampsWithoutDisturbingTheEstimate) {

@@ -200,6 +200,29 @@ TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTole
   expectEveryFrameAccounted(stats);
 }
 
+TEST(CaptureEngine, EstimatesEachCameraClockDriftAgainstTheSimulatorsTruth) {
+  sim::SimRigOptions options = smallRig(2, 100);
+  options.clock_drift_ppm = 50;
+  Rig rig(options, drivers::TriggerMode::FreeRun);
+  Recorder consumer;
+  CaptureEngineOptions eo = engineOptions(100);
+  eo.grouping = Grouping::Timestamp;
+  CaptureEngine engine(rig.pointers(), eo, &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(12s);  // the rate is fitted over >= 10 s
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  const EngineStats stats = engine.stats();
+  for (int c = 0; c < 2; ++c) {
+    const ClockEstimate& e = stats.cameras[static_cast<std::size_t>(c)].clock;
+    ASSERT_TRUE(e.drift_fitted) << "camera " << c;
+    // The host runs 1 / (1 + drift) device seconds per second.
+    const double truth_ppm = (1.0 / (1.0 + rig.rig->clockDrift(c)) - 1.0) * 1e6;
+    std::printf("camera %d: drift %.2f ppm, truth %.2f ppm\n", c, e.drift_ppm, truth_ppm);
+    EXPECT_NEAR(e.drift_ppm, truth_ppm, 10.0) << "camera " << c;
+  }
+}
+
 TEST(CaptureEngine, ASlowPipelineCostsWholeSetsCountedAndReportedNeverCameraFrames) {
   Rig rig(smallRig(3, 120), drivers::TriggerMode::Hardware);
   Recorder consumer;

@@ -103,6 +103,8 @@ class SimRig {
   std::int64_t deviceTimestampNs(int camera, double rig_time_s, std::uint64_t frame) const;
   bool cameraOnline(int camera, double rig_time_s) const;
   bool frameDropped(int camera, std::uint64_t frame) const;
+  // Camera c's clock rate error (its clock runs 1 + drift device seconds per second).
+  double clockDrift(int camera) const { return drift_.at(static_cast<std::size_t>(camera)); }
   // The rig time at which camera c's device clock read device_ns (no jitter or glitch).
   double rigTimeOfDevice(int camera, std::int64_t device_ns) const;
   // The glitch added to frame `frame`'s device timestamp (0 for almost every frame).

@@ -11,7 +11,11 @@
 
 #include <nlohmann/json.hpp>
 
+#include <map>
+
+#include "acquisition/blob_detector.h"
 #include "apps/subject_model.h"
+#include "formats/raw_frames.h"
 #include "formats/c3d.h"
 #include "formats/centroid_recording.h"
 #include "formats/model_file.h"
@@ -191,6 +195,35 @@ TEST(LiveCapture, FreeRunningRigIsGroupedByTimestampsAndReplaysBitForBit) {
   const CommandResult replay = mocap("replay " + dir + "/take");
   ASSERT_EQ(replay.exit_code, 0) << replay.output;
   EXPECT_NE(replay.output.find("identical to the live run's"), std::string::npos) << replay.output;
+}
+
+TEST(LiveCapture, RawFramesGiveBackTheRecordedCentroidsBlobForBlob) {
+  const std::string take = freshDir("live_raw");
+  const CommandResult r = mocap("capture --backend sim --cameras 2 --seconds 0.5 --raw --quiet --out " + take);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const formats::CentroidTake recorded = formats::readCentroidTake(take);
+  std::map<std::pair<int, std::uint64_t>, const formats::CentroidRecord*> by_frame;
+  for (const formats::CentroidRecord& rec : recorded.records) by_frame[{rec.camera, rec.frame_id}] = &rec;
+  formats::RawFrameReader reader(take);
+  formats::RawFrame frame;
+  BlobDetectorOptions options = defaultBlobOptions(PixelFormat::Mono8);
+  options.min_intensity_roundness = 0.75;  // as the engine's default detectors
+  BlobDetector detector(options);
+  std::vector<Blob> blobs;
+  std::size_t frames = 0;
+  while (reader.next(&frame)) {
+    ++frames;
+    const auto it = by_frame.find({frame.camera, frame.frame_id});
+    ASSERT_NE(it, by_frame.end()) << "raw frame " << frame.frame_id << " of camera " << frame.camera << " not in a set";
+    detector.detect(frame.view(), &blobs);
+    const formats::CentroidRecord& rec = *it->second;
+    ASSERT_EQ(rec.centroids.size(), blobs.size());
+    for (std::size_t i = 0; i < blobs.size(); ++i) {
+      EXPECT_EQ(rec.centroids[i].x_px, blobs[i].x);
+      EXPECT_EQ(rec.centroids[i].y_px, blobs[i].y);
+    }
+  }
+  EXPECT_EQ(frames, recorded.records.size());  // every frame of every set (all good here)
 }
 
 TEST(LiveCapture, CaptureNeedsARigOrTheSimulatedBackend) {

@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
+#include <limits>
 #include <mutex>
 #include <stdexcept>
 #include <thread>
@@ -55,6 +57,7 @@ bool CaptureEngineOptions::IsValid(std::string* error) const {
 struct CaptureEngine::State {
   struct Item {
     std::int64_t exposure_ns = 0;
+    std::uint64_t key = 0;  // trigger grouping: the rig-wide trigger number
     std::uint8_t flags = 0;
   };
   struct Arrival {
@@ -72,7 +75,10 @@ struct CaptureEngine::State {
     std::thread receive;
     bool software_trigger = false;
     std::atomic<bool> connected{true};
-    std::atomic<std::uint64_t> last_sync_key{0};
+    std::atomic<std::uint64_t> last_key{0};
+    std::atomic<bool> key_ready{false};
+    std::atomic<std::uint64_t> refused_triggers{0};
+    std::uint64_t logged_refused = 0;
     std::atomic<std::uint64_t> received{0}, sync_frames{0}, late{0}, implausible{0}, missing{0},
         in_dropped{0}, clock_resets{0}, frames_in_sets{0}, unaligned{0}, after_end{0};
     mutable std::mutex clock_mutex;  // the receive thread only try_locks it
@@ -97,10 +103,14 @@ struct CaptureEngine::State {
   drivers::WaitWord input_word, ready_word, jobs_word, detected_word, free_word;
   std::unique_ptr<FrameAssembler> assembler;
 
-  // Sets begin at start_key (trigger grouping) or start_ns (exposure, timestamps):
-  // every camera's first frame in a set is of the same moment.
+  // Sets begin at start_key (a trigger number or a time slot: every camera's first
+  // frame in a set is of the same moment).
   std::atomic<std::uint64_t> start_key{0};
-  std::atomic<std::int64_t> start_ns{0};
+  // Trigger grouping: host time of rig trigger 0, fixed by the first camera whose clock
+  // is known (see the receive thread).
+  static constexpr std::int64_t kNoOrigin = std::numeric_limits<std::int64_t>::min();
+  std::atomic<std::int64_t> key_origin_ns{kNoOrigin};
+  std::atomic<bool> cameras_stopping{false};
   std::atomic<bool> grouping{false}, receive_stop{false}, receive_done{false}, assembler_done{false},
       workers_stop{false}, control_stop{false};
   std::atomic<std::uint64_t> sets{0}, consumed{0}, partial{0}, dropped_sets{0};
@@ -217,7 +227,10 @@ bool CaptureEngine::start(std::string* error) {
     s.detectors.push_back(std::move(per_camera));
   }
   AssemblerOptions assembler;
-  assembler.grouping = options_.grouping;
+  // The engine gives every frame its rig-wide key (the trigger number, or the time
+  // slot), so the assembler groups by key in both modes; the slot grid is the engine's
+  // and the start of the take is cut on it.
+  assembler.grouping = Grouping::TriggerSequence;
   assembler.frame_rate_hz = options_.frame_rate_hz;
   assembler.tolerance_ns = static_cast<std::int64_t>(std::llround(options_.tolerance_s * 1e9));
   assembler.timeout_ns = static_cast<std::int64_t>(std::llround(options_.set_timeout_s * 1e9));
@@ -244,7 +257,11 @@ bool CaptureEngine::start(std::string* error) {
     }
     // At stop, a set some camera had not finished delivering is not a moment the rig
     // lost: it is dropped as such, not kept as a partial set.
-    const bool cut_by_stop = s.flushing && a.camera_mask != s.assembler->allCameras();
+    std::uint64_t connected = 0;
+    for (int c = 0; c < n; ++c)
+      if (s.cams[static_cast<std::size_t>(c)]->connected.load(std::memory_order_relaxed)) connected |= bitOf(c);
+    const bool cut_by_stop = (s.flushing || s.cameras_stopping.load(std::memory_order_acquire)) &&
+                             (connected & ~a.camera_mask) != 0;
     if (slot >= 0 && cut_by_stop) {
       s.free_slots->tryPush(slot);
       slot = -1;
@@ -273,7 +290,10 @@ bool CaptureEngine::start(std::string* error) {
     FrameSet& set = sl.set;
     set.sequence = sequence;
     set.key = a.key;
-    set.time_ns = a.time_ns;
+    set.time_ns = options_.grouping == Grouping::Timestamp
+                      ? s.key_origin_ns.load(std::memory_order_relaxed) +
+                            static_cast<std::int64_t>(std::llround(static_cast<double>(a.key) * 1e9 / options_.frame_rate_hz))
+                      : a.time_ns;
     set.camera_mask = a.camera_mask;
     set.partial = a.camera_mask != s.assembler->allCameras();
     set.times = {};
@@ -366,6 +386,8 @@ bool CaptureEngine::start(std::string* error) {
     };
     for (;;) {
       const std::uint32_t seen = s.ready_word.value();
+      // Read before the pop: once the assembler is done, an empty queue stays empty.
+      const bool assembler_done = s.assembler_done.load(std::memory_order_acquire);
       int slot = -1;
       if (s.ready->tryPop(&slot)) {
         State::Slot& sl = *s.slots[static_cast<std::size_t>(slot)];
@@ -390,11 +412,7 @@ bool CaptureEngine::start(std::string* error) {
         s.free_word.bumpAndWakeAll();
         continue;
       }
-      if (s.assembler_done.load(std::memory_order_acquire)) {
-        if (s.ready->tryPop(&slot)) {  // (cannot happen: pushed before assembler_done)
-          s.ready->tryPush(slot);
-          continue;
-        }
+      if (assembler_done) {
         for (const DroppedSets& d : s.pending_drops) call([&] { consumer_->dropped(d); });
         return;
       }
@@ -415,10 +433,15 @@ bool CaptureEngine::start(std::string* error) {
       const State::Item& item = cam.items[static_cast<std::size_t>(a.buffer->index())];
       AssemblerFrame f;
       f.camera = a.camera;
-      f.trigger_sequence = a.buffer->metadata().trigger_sequence;
+      f.trigger_sequence = item.key;
       f.time_ns = item.exposure_ns;
       f.arrival_ns = a.buffer->metadata().host_timestamp_ns;
       f.handle = reinterpret_cast<std::uint64_t>(a.buffer);
+      if (item.flags & kFrameUnaligned) {
+        cam.unaligned.fetch_add(1, std::memory_order_relaxed);
+        cam.camera->release(a.buffer);
+        return;
+      }
       const AddResult result = s.assembler->add(f, connectedMask(), hostNowNs());
       if (result == AddResult::Accepted) return;
       (result == AddResult::Unaligned  ? cam.unaligned
@@ -450,7 +473,8 @@ bool CaptureEngine::start(std::string* error) {
 
   // A source that is not real time has no clock to learn: sets from its first frame.
   if (!options_.estimate_clocks) s.grouping.store(true, std::memory_order_release);
-  // --- cameras, then their receive threads ---
+  // --- each camera, then its receive thread at once (its pool must not fill while
+  // the next camera starts) ---
   for (int c = 0; c < n; ++c) {
     State::Camera& cam = *s.cams[static_cast<std::size_t>(c)];
     if (!cam.camera->start(error)) {
@@ -459,43 +483,97 @@ bool CaptureEngine::start(std::string* error) {
       stop();
       return false;
     }
-  }
-  for (int c = 0; c < n; ++c) {
-    State::Camera& cam = *s.cams[static_cast<std::size_t>(c)];
     cam.receive = std::thread([this, &s, &cam, c] {
       std::uint64_t disconnects_seen = cam.camera->counters().disconnects;
       std::uint64_t since_publish = 0;
+      std::uint64_t offset_resets = 0;
+      bool offset_known = false;
+      std::int64_t key_offset = 0;
+      const double rate = options_.frame_rate_hz;
+      const std::int64_t tolerance_ns = options_.tolerance_s > 0
+                                            ? static_cast<std::int64_t>(std::llround(options_.tolerance_s * 1e9))
+                                            : static_cast<std::int64_t>(std::llround(0.5e9 / rate));
       auto process = [&](drivers::FrameBuffer* buffer) {
         const drivers::FrameMetadata& m = buffer->metadata();
         State::Item& item = cam.items[static_cast<std::size_t>(buffer->index())];
         item.flags = 0;
+        item.key = m.trigger_sequence;
+        bool key_ready = true;
         if (options_.estimate_clocks) {
-          const TimestampVerdict verdict = cam.clock->add(m.device_timestamp_ns, m.host_timestamp_ns);
-          if (verdict == TimestampVerdict::Plausible) {
-            item.exposure_ns = cam.clock->toHost(m.device_timestamp_ns);
+          if (m.status == drivers::FrameStatus::Success) {
+            const TimestampVerdict verdict = cam.clock->add(m.device_timestamp_ns, m.host_timestamp_ns);
+            if (verdict == TimestampVerdict::Plausible) {
+              item.exposure_ns = cam.clock->toHost(m.device_timestamp_ns);
+            } else {
+              // Its own timestamp cannot be used: the arrival, less the usual latency.
+              item.flags |= kFrameImplausibleTimestamp;
+              item.exposure_ns = m.host_timestamp_ns - static_cast<std::int64_t>(cam.clock->estimate().latency_mean_ns);
+              cam.implausible.fetch_add(1, std::memory_order_relaxed);
+            }
           } else {
-            // Its own timestamp cannot be used: the arrival, less the usual latency.
-            item.flags |= kFrameImplausibleTimestamp;
+            // A failed frame's device timestamp is not trusted (nor fed to the estimate).
             item.exposure_ns = m.host_timestamp_ns - static_cast<std::int64_t>(cam.clock->estimate().latency_mean_ns);
-            cam.implausible.fetch_add(1, std::memory_order_relaxed);
           }
-          cam.clock_resets.store(cam.clock->estimate().resets, std::memory_order_relaxed);
+          const ClockEstimate& e = cam.clock->estimate();
+          cam.clock_resets.store(e.resets, std::memory_order_relaxed);
           if (++since_publish >= 16) {
             std::unique_lock lock(cam.clock_mutex, std::try_to_lock);
             if (lock.owns_lock()) {
-              cam.clock_copy = cam.clock->estimate();
+              cam.clock_copy = e;
               since_publish = 0;
+            }
+          }
+          const bool usable = !(item.flags & kFrameImplausibleTimestamp) && m.status == drivers::FrameStatus::Success;
+          if (options_.grouping == Grouping::TriggerSequence) {
+            // Trigger counts are each camera's own (from its start, or from 0 after a
+            // reconnect; a camera that missed its first pulse is one behind): the
+            // rig-wide trigger number comes from the clock. Once the estimate has
+            // settled a little, this camera's count is tied to the rig's trigger grid
+            // (origin: the first camera to get there), and again after a reset of its
+            // clock. Four plausible frames put the envelope within about a millisecond,
+            // well inside half a period; the wait costs a camera that comes back 4 frames.
+            if (offset_known && e.resets != offset_resets) offset_known = false;
+            if (!offset_known && e.frames >= 4 && usable) {
+              std::int64_t origin = s.key_origin_ns.load(std::memory_order_acquire);
+              if (origin == State::kNoOrigin) {
+                const std::int64_t mine =
+                    item.exposure_ns - static_cast<std::int64_t>(std::llround(static_cast<double>(m.trigger_sequence) * 1e9 / rate));
+                if (s.key_origin_ns.compare_exchange_strong(origin, mine, std::memory_order_acq_rel)) origin = mine;
+              }
+              key_offset = std::llround(static_cast<double>(item.exposure_ns - origin) * rate / 1e9) -
+                           static_cast<std::int64_t>(m.trigger_sequence);
+              offset_known = true;
+              offset_resets = e.resets;
+            }
+            key_ready = offset_known;
+            item.key = static_cast<std::uint64_t>(static_cast<std::int64_t>(m.trigger_sequence) + key_offset);
+          } else {
+            // Time slots of one period on the host clock, centred on the first settled
+            // camera's exposures; a frame further than the tolerance from its slot's
+            // centre is unaligned (counted by the assembler's caller).
+            std::int64_t origin = s.key_origin_ns.load(std::memory_order_acquire);
+            if (origin == State::kNoOrigin && e.frames >= 4 && usable) {
+              if (s.key_origin_ns.compare_exchange_strong(origin, item.exposure_ns, std::memory_order_acq_rel))
+                origin = item.exposure_ns;
+            }
+            key_ready = origin != State::kNoOrigin && e.frames >= 4;
+            if (key_ready) {
+              const double slot = std::round(static_cast<double>(item.exposure_ns - origin) * rate / 1e9);
+              const std::int64_t centre = origin + static_cast<std::int64_t>(std::llround(slot * 1e9 / rate));
+              item.key = slot < 0 ? 0 : static_cast<std::uint64_t>(slot);
+              if (slot < 0 || std::llabs(item.exposure_ns - centre) > tolerance_ns) item.flags |= kFrameUnaligned;
             }
           }
         } else {
           item.exposure_ns = m.host_timestamp_ns;
         }
         cam.received.fetch_add(1, std::memory_order_relaxed);
-        const bool before_start = options_.grouping == Grouping::TriggerSequence
-                                      ? m.trigger_sequence < s.start_key.load(std::memory_order_relaxed)
-                                      : item.exposure_ns < s.start_ns.load(std::memory_order_relaxed);
-        if (!s.grouping.load(std::memory_order_acquire) || before_start) {
-          cam.last_sync_key.store(m.trigger_sequence, std::memory_order_relaxed);
+        cam.key_ready.store(key_ready, std::memory_order_relaxed);
+        if (key_ready) cam.last_key.store(item.key, std::memory_order_relaxed);
+        // grouping first, then the start values it publishes.
+        const bool grouping = s.grouping.load(std::memory_order_acquire);
+        const bool before_start = item.key < s.start_key.load(std::memory_order_relaxed);
+        if (!grouping || !key_ready || before_start) {
           cam.sync_frames.fetch_add(1, std::memory_order_relaxed);
           cam.camera->release(buffer);
           return;
@@ -553,9 +631,16 @@ bool CaptureEngine::start(std::string* error) {
       auto next = std::chrono::steady_clock::now();
       while (!s.control_stop.load(std::memory_order_acquire)) {
         for (const auto& cam : s.cams)
-          if (cam->software_trigger) cam->camera->trigger();
+          if (cam->software_trigger && !cam->camera->trigger())
+            cam->refused_triggers.fetch_add(1, std::memory_order_relaxed);
         next += period;
-        std::this_thread::sleep_until(next);
+        // After a stall, the rig's clock skips the periods it missed rather than firing
+        // them back to back (a camera would merge them).
+        const auto now = std::chrono::steady_clock::now();
+        if (next < now) next = now + period;
+        // Short sleeps: stop() must not wait a whole period at a low rate.
+        while (!s.control_stop.load(std::memory_order_acquire) && std::chrono::steady_clock::now() < next)
+          std::this_thread::sleep_until(std::min(next, std::chrono::steady_clock::now() + std::chrono::milliseconds(20)));
       }
     });
   }
@@ -578,6 +663,12 @@ bool CaptureEngine::start(std::string* error) {
           spdlog::info("capture: camera {} ({}): clock estimate restarted (reconnect or clock jump)", c,
                        cam.camera->info().id);
         }
+        const std::uint64_t refused = cam.refused_triggers.load(std::memory_order_relaxed);
+        if (refused != cam.logged_refused) {
+          spdlog::warn("capture: camera {} ({}) refused {} software trigger(s)", c, cam.camera->info().id,
+                       refused - cam.logged_refused);
+          cam.logged_refused = refused;
+        }
         const std::uint64_t implausible = cam.implausible.load(std::memory_order_relaxed);
         if (implausible != cam.logged_implausible) {
           spdlog::warn("capture: camera {} ({}): {} frame(s) with implausible device timestamps flagged", c,
@@ -599,13 +690,13 @@ bool CaptureEngine::start(std::string* error) {
   }
   // The first set: two periods from now, so that no camera has delivered part of it yet.
   std::uint64_t last_key = 0;
-  bool any_sync = false;
+  bool any_ready = false;
   for (const auto& cam : s.cams) {
-    last_key = std::max(last_key, cam->last_sync_key.load(std::memory_order_relaxed));
-    any_sync |= cam->sync_frames.load(std::memory_order_relaxed) > 0;
+    if (!cam->key_ready.load(std::memory_order_relaxed) || cam->sync_frames.load(std::memory_order_relaxed) == 0) continue;
+    last_key = std::max(last_key, cam->last_key.load(std::memory_order_relaxed));
+    any_ready = true;
   }
-  s.start_key.store(any_sync ? last_key + 3 : 0, std::memory_order_relaxed);
-  s.start_ns.store(hostNowNs() + static_cast<std::int64_t>(2e9 / options_.frame_rate_hz), std::memory_order_relaxed);
+  s.start_key.store(any_ready ? last_key + 3 : 0, std::memory_order_relaxed);
   s.grouping.store(true, std::memory_order_release);
   return true;
 }
@@ -615,6 +706,9 @@ bool CaptureEngine::stop() {
   if (!s.started || s.stopped) return !failed();
   s.stopped = true;
   s.control_stop.store(true, std::memory_order_release);
+  // Cameras stop one after the other: sets closed from now on that lack one are cut
+  // by the stop, not partial.
+  s.cameras_stopping.store(true, std::memory_order_release);
   if (s.trigger_thread.joinable()) s.trigger_thread.join();
   for (const auto& cam : s.cams) cam->camera->stop();
   s.receive_stop.store(true, std::memory_order_release);

@@ -52,7 +52,7 @@ struct CaptureEngineOptions {
   // A camera may lag the others by this many frames before its set is closed without
   // it (4 at 120 Hz: 33 ms of scheduling hiccup on a loaded host).
   int max_open_sets = 4;
-  int queue_sets = 2;                // sets between the assembler and the pipeline
+  int queue_sets = 3;                // sets between the assembler and the pipeline
   int detection_workers = 2;
   double clock_sync_s = 0.5;         // warm-up before the first set
   // False for a source whose host timestamps are not real time (the simulator's
@@ -102,7 +102,7 @@ struct EngineStats {
 class CaptureEngine {
  public:
   // Cameras must be configured (not running) and outlive the engine; each needs
-  // buffer_count >= queue_sets + max_open_sets + 2. Throws std::invalid_argument on
+  // buffer_count >= queue_sets + max_open_sets + 2 (9 by default). Throws std::invalid_argument on
   // invalid options, naming the field (and the camera).
   CaptureEngine(std::vector<drivers::Camera*> cameras, CaptureEngineOptions options,
                 FrameSetConsumer* consumer);

@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <map>
 #include <mutex>
 #include <set>
@@ -62,7 +63,7 @@ struct Rig {
   std::shared_ptr<sim::SimRig> rig;
   drivers::CameraManager manager;
   std::vector<std::unique_ptr<drivers::Camera>> cameras;
-  Rig(sim::SimRigOptions options, drivers::TriggerMode mode, int buffers = 8) {
+  Rig(sim::SimRigOptions options, drivers::TriggerMode mode, int buffers = 12) {
     options.pacing = sim::Pacing::Realtime;
     rig = std::make_shared<sim::SimRig>(options);
     manager.addBackend(std::make_unique<sim::SimBackend>(rig));
@@ -275,10 +276,14 @@ TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
   int partial_in_outage = 0, complete_after = 0, partial_outside = 0;
   for (std::size_t i = 0; i < consumer.sets.size(); ++i) {
     const SetSeen& s = consumer.sets[i];
-    if (i > 0) {
+    if (i > 0 && s.sequence == consumer.sets[i - 1].sequence + 1) {
       EXPECT_EQ(s.key, consumer.sets[i - 1].key + 1) << "a stall or a lost set at " << i;
     }
     const double t = rig.rig->triggerTime(s.key);
+    if (std::getenv("MOCAP_TEST_VERBOSE"))
+      std::printf("set %llu key %llu t %.4f mask %llu cam1 seq %lld\n", (unsigned long long)s.sequence,
+                  (unsigned long long)s.key, t, (unsigned long long)s.mask,
+                  s.frames[1] ? (long long)s.frames[1]->trigger_sequence : -1LL);
     const bool out = t >= 0.6 && t < 0.9;
     if (out) {
       EXPECT_EQ(s.mask, 0b101u) << "t = " << t;
@@ -289,7 +294,14 @@ TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
     }
   }
   EXPECT_NEAR(partial_in_outage, 36, 2);  // 0.3 s at 120 Hz
-  EXPECT_LE(static_cast<std::uint64_t>(partial_outside), lateFrames(engine.stats()));  // see the first test
+  // Outside the outage: late frames (see the first test), and the 4 frames the camera
+  // needs on its return to tie its trigger count to the rig's again (its clock
+  // estimate restarted).
+  EXPECT_LE(static_cast<std::uint64_t>(partial_outside), lateFrames(engine.stats()) + 5);
+  // Every set is kept or in a dropped run (a busy machine may drop a few whole).
+  std::uint64_t dropped = 0;
+  for (const DroppedSets& d : consumer.drops) dropped += d.count;
+  EXPECT_EQ(consumer.sets.size() + dropped, engine.stats().sets);
   EXPECT_GT(complete_after, 20);
   const EngineStats stats = engine.stats();
   EXPECT_EQ(stats.cameras[1].disconnects, 1u);

@@ -18,6 +18,8 @@ bool ClockSyncOptions::IsValid(std::string* error) const {
   if (!(max_drift_ppm > 0)) return fail("max_drift_ppm", "> 0");
   if (max_latency_ns <= 0) return fail("max_latency_ns", "> 0");
   if (max_early_ns < 0) return fail("max_early_ns", ">= 0");
+  if (!(settle_s >= 0)) return fail("settle_s", ">= 0");
+  if (max_step_down_ns < 0) return fail("max_step_down_ns", ">= 0");
   if (reset_after_implausible < 1) return fail("reset_after_implausible", ">= 1");
   return true;
 }
@@ -64,6 +66,9 @@ TimestampVerdict ClockSync::check(std::int64_t device_ns, std::int64_t host_arri
   if (device_ns <= last_device_ns_) return TimestampVerdict::NotIncreasing;
   const std::int64_t exposure = toHost(device_ns);
   if (exposure - host_arrival_ns > options_.max_early_ns) return TimestampVerdict::AfterArrival;
+  if (static_cast<double>(device_ns - d0_) >= options_.settle_s * 1e9 &&
+      exposure - host_arrival_ns > options_.max_step_down_ns)
+    return TimestampVerdict::AfterArrival;
   if (host_arrival_ns - exposure > options_.max_latency_ns) return TimestampVerdict::TooOld;
   return TimestampVerdict::Plausible;
 }

@@ -50,6 +50,11 @@ struct ClockSyncOptions {
   // Exposure after arrival by more: implausible. Less is normal while the estimate
   // settles (a frame faster than any before lowers the envelope), so this is loose.
   std::int64_t max_early_ns = 50'000'000;
+  // Once the estimate spans `settle_s`, a frame that would lower the envelope by more
+  // than this is implausible (a forward glitch of a few ms would otherwise shift the
+  // mapping for as long as its bin stays in the window).
+  double settle_s = 2.0;
+  std::int64_t max_step_down_ns = 2'000'000;
   int reset_after_implausible = 8;
   bool ptp = false;                  // device clock is the PTP network clock: offset only
   bool IsValid(std::string* error) const;
@@ -70,7 +75,7 @@ struct ClockEstimate {
 enum class TimestampVerdict : std::uint8_t {
   Plausible,
   NotIncreasing,   // device time did not move forward
-  AfterArrival,    // maps to after the frame arrived
+  AfterArrival,    // maps to after the frame arrived (or well before the envelope)
   TooOld,          // maps to more than max_latency_ns before arrival
 };
 std::string_view toString(TimestampVerdict v);

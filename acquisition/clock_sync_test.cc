@@ -101,6 +101,17 @@ TEST(ClockSync, FlagsJumpsAndBackwardsTimestampsWithoutDisturbingTheEstimate) {
   EXPECT_NEAR((sync.toHost(sim.device(t)) - sim.exposureOnHost(t + sim.latency_floor_s)) / 1e3, 0.0, 100.0);
 }
 
+TEST(ClockSync, FlagsASmallForwardGlitchOnceTheEstimateHasSettled) {
+  SimClock sim;
+  ClockSync sync;
+  for (int k = 0; k < 3 * 120; ++k) sync.add(sim.device(k / 120.0), sim.arrival(k / 120.0));
+  // 20 ms ahead: within max_early_ns, but it would pull the envelope down 20 ms.
+  const double t = 3.0;
+  EXPECT_EQ(sync.add(sim.device(t) + 20'000'000, sim.arrival(t)), TimestampVerdict::AfterArrival);
+  const double t2 = 3.1;
+  EXPECT_NEAR((sync.toHost(sim.device(t2)) - sim.exposureOnHost(t2 + sim.latency_floor_s)) / 1e3, 0.0, 100.0);
+}
+
 TEST(ClockSync, FlagsATimestampFarOlderThanItsArrival) {
   SimClock sim;
   ClockSync sync;

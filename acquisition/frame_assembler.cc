@@ -101,7 +101,13 @@ AddResult FrameAssembler::add(const AssemblerFrame& frame, std::uint64_t connect
     have_first_key_ = true;
     first_key_ = key;
   }
-  if (options_.max_sets > 0 && key >= first_key_ + options_.max_sets) return AddResult::AfterEnd;
+  if (options_.max_sets > 0 && key >= first_key_ + options_.max_sets) {
+    // Past the end, but it tells that this camera will not deliver the last sets.
+    seen_[c] = 1;
+    latest_key_[c] = std::max(latest_key_[c], key);
+    poll(connected_mask, now_ns);
+    return AddResult::AfterEnd;
+  }
   // The open set it belongs to.
   int found = -1;
   for (int i = 0; i < open_count_; ++i) {
@@ -115,6 +121,10 @@ AddResult FrameAssembler::add(const AssemblerFrame& frame, std::uint64_t connect
   seen_[c] = 1;
   latest_key_[c] = std::max(latest_key_[c], key);
   if (found < 0) {
+    // Older than every open set with none free: it would force a set out only to be late.
+    if (open_count_ == options_.max_open &&
+        key < open_[static_cast<std::size_t>(order_[0])].key)
+      return AddResult::Late;
     if (open_count_ == options_.max_open) emitOldest();
     if (any_emitted_ && key <= last_key_) return AddResult::Late;  // the forced set was a later one
     // A free slot, inserted in key order.

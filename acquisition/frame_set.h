@@ -15,6 +15,7 @@ namespace mocap::acquisition {
 // Per-frame flags (recorded with the frame's centroids).
 enum FrameFlags : std::uint8_t {
   kFrameImplausibleTimestamp = 1,  // its device timestamp failed ClockSync's check
+  kFrameUnaligned = 2,             // (engine internal) outside the tolerance of its time slot
 };
 
 // Host CLOCK_MONOTONIC nanoseconds at which the set passed each stage; 0 = not reached.

@@ -336,6 +336,9 @@ int runReplayCommand(const ReplayOptions& options) {
     std::printf("results digest %016llx", static_cast<unsigned long long>(s.digest));
     if (!s.live_digest_known) {
       std::printf(": the live run did not finish (no report.json), nothing to compare with\n");
+    } else if (!s.damage.empty()) {
+      std::printf(": the take is damaged (%zu chunk(s) stepped over), not compared with the live run's\n",
+                  s.damage.size());
     } else if (!s.model_as_recorded) {
       std::printf(": another model than the live run's, not compared\n");
     } else if (s.live_digest == s.digest) {

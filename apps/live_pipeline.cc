@@ -53,12 +53,16 @@ void fromJson(const nlohmann::json& j, const std::string& where, PipelineConfig*
   c->epipolar_tolerance_px = jsonNumber(j, "epipolar_tolerance_px", where);
   c->two_view_rms_gate = jsonNumber(j, "two_view_rms_gate", where);
   c->max_pose_extrapolation_s = jsonNumber(j, "max_pose_extrapolation_s", where);
-  c->fit_refresh_every = static_cast<int>(jsonNumber(j, "fit_refresh_every", where));
+  const double refresh = jsonNumber(j, "fit_refresh_every", where);
+  if (!(refresh >= 1 && refresh <= 1e6 && refresh == std::floor(refresh)))
+    throw std::runtime_error(where + ": field 'fit_refresh_every': expected a whole number of frames >= 1");
+  c->fit_refresh_every = static_cast<int>(refresh);
   c->volume_in_world.reset();
   if (j.contains("volume_min_m") || j.contains("volume_max_m")) {
     auto vec = [&](const char* field) {
       const nlohmann::json& v = j.at(field);
-      if (!v.is_array() || v.size() != 3) throw std::runtime_error(where + ": field '" + field + "': expected [x, y, z]");
+      if (!v.is_array() || v.size() != 3 || !v[0].is_number() || !v[1].is_number() || !v[2].is_number())
+        throw std::runtime_error(where + ": field '" + field + "': expected [x, y, z] in metres");
       return Eigen::Vector3d(v[0].get<double>(), v[1].get<double>(), v[2].get<double>());
     };
     c->volume_in_world = Eigen::AlignedBox3d(vec("volume_min_m"), vec("volume_max_m"));
@@ -127,9 +131,14 @@ void PipelineCore::process(const SetInput& input, std::int64_t* reconstructed_ns
     mixDouble(&digest_, m.position_in_world.z());
   }
   tracker_->update(t, points_, &tracked_);
-  const auto row = static_cast<std::uint32_t>(row_keys_.size());
-  row_keys_.push_back(input.key);
-  if (!labels_.empty()) row_points_.resize(row_points_.size() + 3 * labels_.size(), std::numeric_limits<float>::quiet_NaN());
+  if (!have_first_key_) {
+    have_first_key_ = true;
+    first_key_ = input.key;
+  }
+  // Keys only increase (the engine emits sets in key order); one row per key since the first.
+  const auto row = static_cast<std::uint32_t>(input.key - first_key_);
+  rows_ = std::max<std::size_t>(rows_, std::size_t{row} + 1);
+  if (!labels_.empty()) row_points_.resize(rows_ * 3 * labels_.size(), std::numeric_limits<float>::quiet_NaN());
   if (fit_) frame_.setConstant(std::numeric_limits<double>::quiet_NaN());
   for (const TrackedMarker& tm : tracked_) {
     mix(&digest_, static_cast<std::uint64_t>(static_cast<std::int64_t>(tm.track_id)));
@@ -200,8 +209,9 @@ formats::C3dData PipelineCore::c3d() const {
   formats::C3dData d;
   d.point_rate_hz = config_.frame_rate_hz;
   d.point_units = "mm";
-  d.frames = static_cast<int>(row_keys_.size());
-  d.first_frame = row_keys_.empty() ? 1 : static_cast<int>(row_keys_.front() + 1);
+  d.frames = static_cast<int>(rows_);
+  // C3D's first frame is a 16-bit word: keys beyond it start the file at 1.
+  d.first_frame = have_first_key_ && first_key_ < 65535 ? static_cast<int>(first_key_ + 1) : 1;
   std::size_t points = 0;
   if (!labels_.empty()) {
     d.labels = labels_;
@@ -210,15 +220,15 @@ formats::C3dData PipelineCore::c3d() const {
   } else {
     points = static_cast<std::size_t>(max_track_ + 1);
     for (std::size_t i = 0; i < points; ++i) d.labels.push_back("T" + std::to_string(i));
-    d.positions.assign(row_keys_.size() * points * 3, std::numeric_limits<float>::quiet_NaN());
+    d.positions.assign(rows_ * points * 3, std::numeric_limits<float>::quiet_NaN());
     for (const TrackPoint& p : track_points_) {
       float* q = &d.positions[(static_cast<std::size_t>(p.row) * points + p.track) * 3];
       q[0] = p.x_mm, q[1] = p.y_mm, q[2] = p.z_mm;
     }
   }
-  d.residuals.assign(row_keys_.size() * points, -1.0f);
-  d.camera_masks.assign(row_keys_.size() * points, 0);
-  for (std::size_t i = 0; i < row_keys_.size() * points; ++i)
+  d.residuals.assign(rows_ * points, -1.0f);
+  d.camera_masks.assign(rows_ * points, 0);
+  for (std::size_t i = 0; i < rows_ * points; ++i)
     if (!std::isnan(d.positions[3 * i])) d.residuals[i] = 0.0f;
   return d;
 }
@@ -311,6 +321,7 @@ void LivePipeline::consume(acquisition::FrameSet& set) {
   }
   ++sets_;
   partial_ += set.partial;
+  markers_per_set_ = core_.markersPerSet();
   received_.add(t.received_ns - t.exposure_ns);
   assembled_.add(t.assembled_ns - t.exposure_ns);
   detected_.add(t.detected_ns - t.exposure_ns);
@@ -344,13 +355,18 @@ void LivePipeline::tick() {
   if (writer_) writer_->flushIfDue();
 }
 
+void LivePipeline::flush() {
+  std::lock_guard lock(mutex_);
+  if (writer_) writer_->flush();
+}
+
 LiveStatus LivePipeline::status() const {
   std::lock_guard lock(mutex_);
   LiveStatus s;
   s.sets = sets_;
   s.dropped_sets = dropped_;
   s.partial_sets = partial_;
-  s.markers_per_set = core_.markersPerSet();
+  s.markers_per_set = markers_per_set_;
   s.latency_p50_ms = fitted_.percentileMs(50);
   s.latency_p99_ms = fitted_.percentileMs(99);
   s.joints = joints_now_;

@@ -114,8 +114,11 @@ class PipelineCore {
   Eigen::Matrix3Xd frame_;
   std::uint64_t processed_ = 0, skipped_ = 0, marker_count_ = 0;
   std::uint64_t digest_ = 0xcbf29ce484222325ull;
-  // C3D rows: per processed set its key and the labelled (or tracked) positions.
-  std::vector<std::uint64_t> row_keys_;
+  // C3D rows: one per key from the first set's (a dropped or missing set is a row of
+  // gaps, so the timeline stays the rig's).
+  bool have_first_key_ = false;
+  std::uint64_t first_key_ = 0;
+  std::size_t rows_ = 0;
   std::vector<float> row_points_;  // with a model: rows x labels x 3, mm (NaN gaps)
   struct TrackPoint {
     std::uint32_t row = 0, track = 0;
@@ -166,11 +169,11 @@ class LivePipeline : public acquisition::FrameSetConsumer {
   void consume(acquisition::FrameSet& set) override;
   void dropped(const acquisition::DroppedSets& dropped) override;
   void tick();
+  void flush();  // writes the chunk being filled now (the end of the capture)
   LiveStatus status() const;
   // After the engine stopped.
   PipelineCore& core() { return core_; }
   nlohmann::json latencyReport() const;  // per stage, from exposure; and arrival -> 3D
-  std::uint64_t setsRecorded() const { return sets_; }
 
  private:
   PipelineCore core_;
@@ -183,6 +186,7 @@ class LivePipeline : public acquisition::FrameSetConsumer {
   std::uint64_t sets_ = 0, dropped_ = 0, partial_ = 0;
   std::vector<JointNow> joints_now_;
   std::uint64_t joints_at_ = 0;
+  double markers_per_set_ = 0;  // the core's, copied under the lock for status()
 };
 
 }  // namespace mocap::apps

@@ -88,9 +88,12 @@ ReplaySummary replayTake(const ReplayOptions& options) {
   const fs::path report_path = take_dir / "report.json";
   if (fs::exists(report_path)) {
     const nlohmann::json report = readJson(report_path);
-    if (!report.contains("results_digest") || !report["results_digest"].is_string())
-      throw std::runtime_error(report_path.string() + ": field 'results_digest': expected a hex string");
-    summary.live_digest = std::stoull(report["results_digest"].get<std::string>(), nullptr, 16);
+    const std::string digest = report.contains("results_digest") && report["results_digest"].is_string()
+                                   ? report["results_digest"].get<std::string>()
+                                   : std::string();
+    if (digest.size() != 16 || digest.find_first_not_of("0123456789abcdef") != std::string::npos)
+      throw std::runtime_error(report_path.string() + ": field 'results_digest': expected 16 hex digits");
+    summary.live_digest = std::stoull(digest, nullptr, 16);
     summary.live_digest_known = true;
   }
   const fs::path out = options.out.empty() ? take_dir / "replay" : fs::path(options.out);

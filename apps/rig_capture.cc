@@ -285,7 +285,8 @@ CaptureSummary captureFromRig(const drivers::CameraManager& manager, const forma
   auto last_rate_time = capture_start;
   double fps = 0;
   for (;;) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    // 20 ms: a chunk waits at most that long past its 50 ms before it is written.
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
     pipeline.tick();
     const auto now = std::chrono::steady_clock::now();
     const double t = std::chrono::duration<double>(now - capture_start).count();
@@ -305,9 +306,24 @@ CaptureSummary captureFromRig(const drivers::CameraManager& manager, const forma
       else
         std::fprintf(stderr, "%s\n", line.c_str());
     }
-    if (engine.failed() || engine.finished()) break;
-    // Cameras that stopped delivering: the take ends anyway, a little after its time.
-    if (!options.offline_source && t >= options.seconds + 2.0) break;
+    if (engine.failed()) break;
+    if (engine.finished()) {
+      // Every set is closed; the last ones are written now, not at the next tick.
+      for (auto waited = std::chrono::steady_clock::now(); std::chrono::steady_clock::now() - waited < std::chrono::seconds(1);) {
+        const LiveStatus st = pipeline.status();
+        if (st.sets + st.dropped_sets >= engine.stats().sets) break;
+        std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      }
+      pipeline.flush();
+      break;
+    }
+    // Cameras that stopped delivering: the take ends anyway, a little after its time
+    // (an offline source may run slower than real time, within reason).
+    if (t >= (options.offline_source ? 10.0 * options.seconds + 10.0 : options.seconds + 2.0)) {
+      spdlog::warn("capture: {} of {} frame sets after {:.1f} s; stopping", status.sets + status.dropped_sets,
+                   engine_options.max_sets, t);
+      break;
+    }
   }
   const bool ok = engine.stop();
   if (tty) std::fprintf(stderr, "\n");

@@ -57,7 +57,7 @@ struct CameraConfiguration {
   bool ptp = false;              // timestamp on the IEEE 1588 clock where the camera offers it
   int packet_size_bytes = 0;     // network stream packet size; 0: negotiate the largest
   int socket_buffer_bytes = 0;   // receive socket buffer; 0: the backend's default
-  int buffer_count = 8;          // size of the buffer pool
+  int buffer_count = 12;         // size of the buffer pool (the capture engine holds up to 9)
 };
 
 // What a device can do; the generic part of validation checks against it.

@@ -66,7 +66,7 @@ TEST(AravisCapture, RigFileCapturesTheFakeGigECameraBlobForBlob) {
                              "trigger: {source: software, rate_hz: 40}\n"
                              "cameras:\n"
                              "  - {name: gige, backend: aravis, id: " + fake->deviceId() +
-                                 ", roi: [0, 0, 640, 480], exposure_us: 1000, pixel_format: Mono8, buffers: 8}\n";
+                                 ", roi: [0, 0, 640, 480], exposure_us: 1000, pixel_format: Mono8, buffers: 12}\n";
   const formats::Rig rig = formats::readRigFile(rig_path);
   drivers::CameraManager manager;
   apps::registerBackends(&manager, apps::simOptionsForRig(rig));

@@ -1,5 +1,7 @@
 #include "formats/centroid_recording.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <array>
 #include <bit>
@@ -78,19 +80,29 @@ void validateInfo(const std::string& where, const TakeInfo& info) {
 
 // Creates PATH, failing when it exists ("x": C11 exclusive create), so that two
 // writers racing for one folder cannot both win.
+// Writes PATH.tmp, then links it to PATH, which fails if PATH exists: the file appears
+// whole or not at all (a kill between the two leaves only the .tmp, which the next
+// attempt replaces), and an existing PATH is never touched.
 void createExclusive(const std::string& path, const std::string& contents) {
-  std::FILE* f = std::fopen(path.c_str(), "wbx");
-  if (!f) {
+  const std::string tmp = path + ".tmp";
+  std::error_code ec;
+  fs::remove(tmp, ec);
+  std::FILE* f = std::fopen(tmp.c_str(), "wbx");
+  if (!f) throw TakeError(tmp + ": cannot create: " + std::strerror(errno));
+  bool ok = std::fwrite(contents.data(), 1, contents.size(), f) == contents.size();
+  ok = std::fflush(f) == 0 && ok;
+  ok = ::fsync(::fileno(f)) == 0 && ok;
+  if (std::fclose(f) != 0 || !ok) {
+    fs::remove(tmp, ec);
+    throw TakeError(path + ": cannot write");
+  }
+  if (::link(tmp.c_str(), path.c_str()) != 0) {
     const int err = errno;
+    fs::remove(tmp, ec);
     if (err == EEXIST) throw TakeError(path + ": already exists; refusing to overwrite a recorded take");
     throw TakeError(path + ": cannot create: " + std::strerror(err));
   }
-  const bool ok = std::fwrite(contents.data(), 1, contents.size(), f) == contents.size();
-  if (std::fclose(f) != 0 || !ok) {
-    std::error_code ec;
-    fs::remove(path, ec);
-    throw TakeError(path + ": cannot write");
-  }
+  fs::remove(tmp, ec);
 }
 
 }  // namespace
@@ -110,6 +122,12 @@ CentroidRecordingWriter::CentroidRecordingWriter(const std::string& take_dir, Ta
       policy.max_bytes > (std::size_t{1} << 30))
     throw TakeError(path_ + ": chunk policy: expected max_span_ns > 0, max_wall > 0 and max_bytes in [1, 1 GiB]");
   std::error_code ec;
+  // A centroids.bin of no more than its header beside no take.json is what a capture
+  // killed while it was starting leaves (it holds no frame): it is replaced.
+  if (!fs::exists(json_path, ec) && fs::exists(path_, ec) && fs::file_size(path_, ec) <= 16 && !ec) {
+    spdlog::warn("{}: holds no frame and has no take.json (a capture killed while starting): replaced", path_);
+    fs::remove(path_, ec);
+  }
   for (const std::string& p : {json_path, path_})
     if (fs::exists(p, ec))
       throw TakeError(take_dir + ": already holds a take (" + p + " exists); refusing to overwrite it");

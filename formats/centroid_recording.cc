@@ -2,6 +2,8 @@
 
 #include <unistd.h>
 
+#include <fstream>
+
 #include <algorithm>
 #include <array>
 #include <bit>
@@ -124,7 +126,16 @@ CentroidRecordingWriter::CentroidRecordingWriter(const std::string& take_dir, Ta
   std::error_code ec;
   // A centroids.bin of no more than its header beside no take.json is what a capture
   // killed while it was starting leaves (it holds no frame): it is replaced.
-  if (!fs::exists(json_path, ec) && fs::exists(path_, ec) && fs::file_size(path_, ec) <= 16 && !ec) {
+  auto onlyAHeader = [&] {
+    const auto size = fs::file_size(path_, ec);
+    if (ec || (size != 0 && size != 16)) return false;
+    if (size == 0) return true;
+    std::ifstream f(path_, std::ios::binary);
+    char magic[8] = {};
+    f.read(magic, 8);
+    return f && std::memcmp(magic, "MOCAPCEN", 8) == 0;
+  };
+  if (!fs::exists(json_path, ec) && fs::exists(path_, ec) && onlyAHeader()) {
     spdlog::warn("{}: holds no frame and has no take.json (a capture killed while starting): replaced", path_);
     fs::remove(path_, ec);
   }

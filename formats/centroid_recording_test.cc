@@ -1258,6 +1258,21 @@ TEST_F(CentroidRecordingTest, RefusesToCreateOverAnExistingTake) {
   }
 }
 
+TEST_F(CentroidRecordingTest, ReplacesTheHeaderOnlyFileOfACaptureKilledWhileStarting) {
+  // centroids.bin is created (its 16-byte header) before take.json: a kill between the
+  // two leaves a folder with no frame in it, which a new capture may take.
+  const std::string d = dir("killed_at_start");
+  {
+    CentroidRecordingWriter first(d, sampleInfo(2));
+  }
+  fs::remove(d + "/take.json");
+  ASSERT_EQ(fs::file_size(d + "/centroids.bin"), 16u);
+  CentroidRecordingWriter again(d, sampleInfo(2));
+  again.write(record(0, 1));
+  again.close();
+  EXPECT_EQ(readCentroidTake(d).records.size(), 1u);
+}
+
 TEST_F(CentroidRecordingTest, WriterRefusesBadInput) {
   TakeInfo info = sampleInfo(2);
   info.frame_rate_hz = 0;

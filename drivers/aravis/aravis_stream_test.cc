@@ -291,13 +291,19 @@ TEST_F(AravisStream, LostPacketsNeverReachTheConsumerAsGoodFrames) {
     }
   }
   camera_->stop();
+  // Frames completed after the 120th, before the stop: delivered, not looked at.
+  int bad_after = 0;
+  while (FrameBuffer* b = camera_->waitFrame(std::chrono::nanoseconds(0))) {
+    bad_after += b->metadata().status != FrameStatus::Success;
+    camera_->release(b);
+  }
   std::printf("good %d bad %d (wrong pixels %d), dropped %llu\n", good, bad, bad_with_wrong_pixels,
               static_cast<unsigned long long>(camera_->counters().dropped));
   EXPECT_EQ(good + bad, 120);
   EXPECT_GT(bad, 0);
   EXPECT_GT(good, 60);
   EXPECT_GT(bad_with_wrong_pixels, 0);  // the pixel check above can fail
-  EXPECT_EQ(camera_->counters().incomplete, static_cast<std::uint64_t>(bad));
+  EXPECT_EQ(camera_->counters().incomplete, static_cast<std::uint64_t>(bad + bad_after));
 }
 
 TEST_F(AravisStream, ExplicitPacketSizeAndSocketBufferCarryTheSameFrames) {

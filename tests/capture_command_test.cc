@@ -83,20 +83,11 @@ TEST(CaptureCommand, RecordsATakeThatReconstructsTheSubject) {
                                                                 "  - {name: cam3, backend: sim, id: cam3, buffers: 12}\n");
   const formats::Rig rig = formats::readRigFile(rig_path);
   const sim::SimRig truth(apps::simOptionsForRig(rig));
-  formats::RigCalibration calibration;
-  calibration.world_frame = "floor";
-  for (const CameraModel& m : truth.cameras()) {
-    formats::CameraCalibration c;
-    c.name = m.name();
-    c.backend_id = "sim:" + m.name();
-    c.intrinsics = m.intrinsics();
-    c.has_extrinsics = true;
-    c.cam_from_world = m.camFromWorld();
-    // The static reflections masked, as `mocap calibrate mask` does.
-    for (const sim::Spot& r : truth.reflections(static_cast<int>(calibration.cameras.size())))
-      c.mask.discs.push_back({r.centre_px, r.radius_px + 2.0});
-    calibration.cameras.push_back(c);
-  }
+  formats::RigCalibration calibration = apps::trueCalibration(truth);
+  // The static reflections masked, as `mocap calibrate mask` does.
+  for (std::size_t c = 0; c < calibration.cameras.size(); ++c)
+    for (const sim::Spot& r : truth.reflections(static_cast<int>(c)))
+      calibration.cameras[c].mask.discs.push_back({r.centre_px, r.radius_px + 2.0});
   formats::writeCalibrationFile(dir + "/calibration.yaml", calibration);
 
   const CommandResult r = mocap("capture --pace offline --quiet --rig " + rig_path + " --seconds 1 --out " + dir + "/take");

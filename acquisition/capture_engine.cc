@@ -176,6 +176,9 @@ bool CaptureEngine::start(std::string* error) {
     return false;
   }
   s.started = true;
+  // spdlog makes its default logger on first use; made here, before any thread of the
+  // capture (or of a camera) logs, it is published to them by their creation.
+  spdlog::default_logger_raw();
   const int n = static_cast<int>(cameras_.size());
   const auto un = static_cast<std::size_t>(n);
 

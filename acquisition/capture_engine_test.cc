@@ -20,6 +20,15 @@ namespace {
 
 using namespace std::chrono_literals;
 
+// Under ThreadSanitizer everything runs 5-15 times slower: the races are what that
+// build checks, so the figures that depend on keeping up with real time (sets per
+// second, clock accuracy, exact outage counts) are checked only in the normal build.
+#if defined(__SANITIZE_THREAD__)
+constexpr bool kRealTimeFigures = false;
+#else
+constexpr bool kRealTimeFigures = true;
+#endif
+
 struct FrameSeen {
   std::uint64_t frame_id = 0;
   std::uint64_t trigger_sequence = 0;
@@ -128,18 +137,25 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
   std::this_thread::sleep_for(1s);
   ASSERT_TRUE(engine.stop()) << engine.error();
   const EngineStats stats = engine.stats();
-  ASSERT_GE(consumer.sets.size(), 100u);  // ~120 in 1 s
+  ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 100u : 10u);  // ~120 in 1 s
   // Nothing dropped but, perhaps, the set the stop cut short.
-  std::uint64_t cut_by_stop = 0;
+  std::uint64_t cut_by_stop = 0, behind = 0;
   for (const DroppedSets& d : consumer.drops) {
-    EXPECT_EQ(d.reason, DropReason::Stopped);
-    cut_by_stop += d.count;
+    // (Under ThreadSanitizer the pipeline is too slow for real time: back-pressure.)
+    if (kRealTimeFigures) {
+      EXPECT_EQ(d.reason, DropReason::Stopped);
+    }
+    (d.reason == DropReason::Stopped ? cut_by_stop : behind) += d.count;
   }
-  EXPECT_LE(cut_by_stop, 4u);
+  if (kRealTimeFigures) {
+    EXPECT_LE(cut_by_stop, 4u);
+  }
   for (std::size_t i = 0; i < consumer.sets.size(); ++i) {
     const SetSeen& s = consumer.sets[i];
-    EXPECT_EQ(s.sequence, i);
-    if (i > 0) {
+    if (kRealTimeFigures) {
+      EXPECT_EQ(s.sequence, i);
+    }
+    if (i > 0 && s.sequence == consumer.sets[i - 1].sequence + 1) {
       EXPECT_EQ(s.key, consumer.sets[i - 1].key + 1) << "set " << i;
     }
     for (const auto& f : s.frames) {
@@ -156,8 +172,10 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
   // A partial set only where a frame came too late (a scheduling stall on this shared
   // machine: the camera lagged the others by more than max_open_sets frames), counted.
   EXPECT_LE(stats.partial, lateFrames(stats));
-  EXPECT_LE(stats.partial, consumer.sets.size() / 50);
-  EXPECT_EQ(stats.dropped_sets, cut_by_stop);
+  if (kRealTimeFigures) {
+    EXPECT_LE(stats.partial, consumer.sets.size() / 50);
+  }
+  EXPECT_EQ(stats.dropped_sets, cut_by_stop + behind);
   expectEveryFrameAccounted(stats);
 }
 
@@ -173,7 +191,7 @@ TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTole
   ASSERT_TRUE(engine.start(&error)) << error;
   std::this_thread::sleep_for(1500ms);
   ASSERT_TRUE(engine.stop()) << engine.error();
-  ASSERT_GE(consumer.sets.size(), 120u);
+  ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 120u : 10u);
   // The truth: when each member was really exposed (rig time from its device clock).
   const double tolerance_s = 0.5 / 100;
   int complete = 0;
@@ -189,10 +207,14 @@ TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTole
     }
     // Members lie within the tolerance of the set's slot centre: the span is at most
     // twice it (plus the clock estimate's error, well under 0.5 ms).
-    EXPECT_LE(hi - lo, 2 * tolerance_s + 0.5e-3) << "set " << s.sequence;
+    if (kRealTimeFigures) {
+      EXPECT_LE(hi - lo, 2 * tolerance_s + 0.5e-3) << "set " << s.sequence;
+    }
     complete += s.mask == 0b111;
   }
-  EXPECT_GE(complete, static_cast<int>(0.95 * static_cast<double>(consumer.sets.size())));
+  if (kRealTimeFigures) {
+    EXPECT_GE(complete, static_cast<int>(0.95 * static_cast<double>(consumer.sets.size())));
+  }
   const EngineStats stats = engine.stats();
   for (const CameraEngineStats& c : stats.cameras) {
     EXPECT_TRUE(c.clock.valid);
@@ -202,6 +224,7 @@ TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTole
 }
 
 TEST(CaptureEngine, EstimatesEachCameraClockDriftAgainstTheSimulatorsTruth) {
+  if (!kRealTimeFigures) GTEST_SKIP() << "clock accuracy needs real-time speed (not under ThreadSanitizer)";
   sim::SimRigOptions options = smallRig(2, 100);
   options.clock_drift_ppm = 50;
   Rig rig(options, drivers::TriggerMode::FreeRun);
@@ -293,20 +316,28 @@ TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
       complete_after += t >= 0.9 && s.mask == 0b111u;
     }
   }
-  EXPECT_NEAR(partial_in_outage, 36, 2);  // 0.3 s at 120 Hz
+  if (kRealTimeFigures) {
+    EXPECT_NEAR(partial_in_outage, 36, 2);  // 0.3 s at 120 Hz
+  }
   // Outside the outage: late frames (see the first test), and the 4 frames the camera
   // needs on its return to tie its trigger count to the rig's again (its clock
   // estimate restarted).
-  EXPECT_LE(static_cast<std::uint64_t>(partial_outside), lateFrames(engine.stats()) + 5);
+  if (kRealTimeFigures) {
+    EXPECT_LE(static_cast<std::uint64_t>(partial_outside), lateFrames(engine.stats()) + 5);
+  }
   // Every set is kept or in a dropped run (a busy machine may drop a few whole).
   std::uint64_t dropped = 0;
   for (const DroppedSets& d : consumer.drops) dropped += d.count;
   EXPECT_EQ(consumer.sets.size() + dropped, engine.stats().sets);
-  EXPECT_GT(complete_after, 20);
+  if (kRealTimeFigures) {
+    EXPECT_GT(complete_after, 20);
+  }
   const EngineStats stats = engine.stats();
   EXPECT_EQ(stats.cameras[1].disconnects, 1u);
   EXPECT_TRUE(stats.cameras[1].connected);
-  EXPECT_NEAR(static_cast<double>(stats.cameras[1].device.dropped), 36, 2);
+  if (kRealTimeFigures) {
+    EXPECT_NEAR(static_cast<double>(stats.cameras[1].device.dropped), 36, 2);
+  }
   expectEveryFrameAccounted(stats);
 }
 

@@ -11,12 +11,8 @@ endif()
 
 option(MOCAP_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(MOCAP_BUILD_BENCH "Build the Google Benchmark programs" ON)
-option(MOCAP_SANITIZE "Build with ASan+UBSan" OFF)
-
-if(MOCAP_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
-  add_link_options(-fsanitize=address,undefined)
-endif()
+# MOCAP_SANITIZE (ASan+UBSan), MOCAP_SANITIZE_THREAD (TSan): see cmake/MocapSanitizers.cmake.
+include(${PROJECT_SOURCE_DIR}/cmake/MocapSanitizers.cmake)
 
 add_compile_options(-Wall -Wextra -Wpedantic)
 

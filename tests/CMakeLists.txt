@@ -5,8 +5,13 @@ include(GoogleTest)
 # Vision camera with simulator pixels and compare the blobs both ways.
 set(test_folders drivers|mocap_drivers
   drivers/aravis|mocap_drivers_aravis+mocap_sim_devices+mocap_acquisition
-  drivers/usb|mocap_drivers_usb acquisition|mocap_acquisition triangulation|mocap_triangulation
+  drivers/usb|mocap_drivers_usb acquisition|mocap_acquisition+mocap_sim_devices triangulation|mocap_triangulation
   fitting|mocap_fitting sim_devices|mocap_sim_devices formats|mocap_formats)
+if(MOCAP_SANITIZE_THREAD)
+  # The ThreadSanitizer build runs the acquisition tests only (every acquisition/*_test.cc):
+  # the threaded capture code, on the simulated backend.
+  list(FILTER test_folders INCLUDE REGEX "^acquisition\\|")
+endif()
 set(test_sources)
 foreach(pair ${test_folders})
   string(REPLACE "|" ";" pair_parts ${pair})
@@ -17,10 +22,20 @@ foreach(pair ${test_folders})
     list(APPEND test_sources "${src}|${folder_lib}")
   endforeach()
 endforeach()
-file(GLOB whole_system_tests CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tests/*_test.cc)
-foreach(src ${whole_system_tests})
-  list(APPEND test_sources "${src}|mocap_apps")
-endforeach()
+if(NOT MOCAP_SANITIZE_THREAD)
+  file(GLOB whole_system_tests CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tests/*_test.cc)
+  foreach(src ${whole_system_tests})
+    list(APPEND test_sources "${src}|mocap_apps")
+  endforeach()
+endif()
+
+# Under a sanitizer every test program (and the `mocap` it runs) gets the sanitizer's
+# options, so that any report fails the test (cmake/MocapSanitizers.cmake says which).
+# They go through `env` as the programs' emulator, which ctest uses for test discovery
+# too; empty without a sanitizer.
+mocap_sanitizer_test_env(sanitizer_env)
+# `mocap_tests` builds every test program of this configuration (and nothing else).
+add_custom_target(mocap_tests)
 
 set(gige_discovery_tests cli_test capture_command_test)
 foreach(entry ${test_sources})
@@ -47,9 +62,14 @@ foreach(entry ${test_sources})
     target_link_libraries(${name} PRIVATE PkgConfig::UMOCKDEV)
     # Under ASan the preload library comes before the ASan runtime, which ASan
     # refuses unless told not to check the link order.
+    mocap_sanitizer_test_env(usb_env verify_asan_link_order=0)
     set_target_properties(${name} PROPERTIES CROSSCOMPILING_EMULATOR
-      "env;ASAN_OPTIONS=verify_asan_link_order=0;${UMOCKDEV_WRAPPER}")
+      "env;${usb_env};${UMOCKDEV_WRAPPER}")
   endif()
+  if(sanitizer_env AND NOT name MATCHES "^usb_")
+    set_target_properties(${name} PROPERTIES CROSSCOMPILING_EMULATOR "env;${sanitizer_env}")
+  endif()
+  add_dependencies(mocap_tests ${name})
   # Test names start with their program's ("camera_test.CameraStream.Stop..."), so
   # `ctest -R usb_` or `-R aravis_` picks a program's tests.
   gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60

@@ -19,6 +19,8 @@ namespace {
 using drivers::hostNowNs;
 constexpr auto kReceiveWait = std::chrono::milliseconds(10);
 constexpr auto kIdleWait = std::chrono::milliseconds(5);
+// Plausible frames a camera's clock estimate needs before its frames get rig-wide keys.
+constexpr std::uint64_t kFramesToKey = 30;
 
 std::uint64_t bitOf(int camera) { return std::uint64_t{1} << camera; }
 
@@ -533,10 +535,12 @@ bool CaptureEngine::start(std::string* error) {
             // rig-wide trigger number comes from the clock. Once the estimate has
             // settled a little, this camera's count is tied to the rig's trigger grid
             // (origin: the first camera to get there), and again after a reset of its
-            // clock. Four plausible frames put the envelope within about a millisecond,
-            // well inside half a period; the wait costs a camera that comes back 4 frames.
+            // clock. The envelope is taken from 30 plausible frames: on a loaded host the
+            // first few can all be late by more than half a period, which would key the
+            // camera one trigger off (seen under ThreadSanitizer's slowdown); the wait
+            // costs a camera that comes back 30 frames (0.25 s at 120 Hz).
             if (offset_known && e.resets != offset_resets) offset_known = false;
-            if (!offset_known && e.frames >= 4 && usable) {
+            if (!offset_known && e.frames >= kFramesToKey && usable) {
               std::int64_t origin = s.key_origin_ns.load(std::memory_order_acquire);
               if (origin == State::kNoOrigin) {
                 const std::int64_t mine =
@@ -555,11 +559,11 @@ bool CaptureEngine::start(std::string* error) {
             // camera's exposures; a frame further than the tolerance from its slot's
             // centre is unaligned (counted by the assembler's caller).
             std::int64_t origin = s.key_origin_ns.load(std::memory_order_acquire);
-            if (origin == State::kNoOrigin && e.frames >= 4 && usable) {
+            if (origin == State::kNoOrigin && e.frames >= kFramesToKey && usable) {
               if (s.key_origin_ns.compare_exchange_strong(origin, item.exposure_ns, std::memory_order_acq_rel))
                 origin = item.exposure_ns;
             }
-            key_ready = origin != State::kNoOrigin && e.frames >= 4;
+            key_ready = origin != State::kNoOrigin && e.frames >= kFramesToKey;
             if (key_ready) {
               const double slot = std::round(static_cast<double>(item.exposure_ns - origin) * rate / 1e9);
               const std::int64_t centre = origin + static_cast<std::int64_t>(std::llround(slot * 1e9 / rate));

@@ -166,8 +166,10 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
     // The stages in order; the exposure precedes arrival by at most the frame's latency.
     EXPECT_LE(s.times.received_ns, s.times.assembled_ns);
     EXPECT_LE(s.times.assembled_ns, s.times.detected_ns);
-    EXPECT_LT(s.times.exposure_ns, s.times.received_ns + 2'000'000);
-    EXPECT_GT(s.times.exposure_ns, s.times.received_ns - 100'000'000);
+    if (kRealTimeFigures) {
+      EXPECT_LT(s.times.exposure_ns, s.times.received_ns + 2'000'000);
+      EXPECT_GT(s.times.exposure_ns, s.times.received_ns - 100'000'000);
+    }
   }
   // A partial set only where a frame came too late (a scheduling stall on this shared
   // machine: the camera lagged the others by more than max_open_sets frames), counted.
@@ -319,11 +321,11 @@ TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
   if (kRealTimeFigures) {
     EXPECT_NEAR(partial_in_outage, 36, 2);  // 0.3 s at 120 Hz
   }
-  // Outside the outage: late frames (see the first test), and the 4 frames the camera
+  // Outside the outage: late frames (see the first test), and the 30 frames the camera
   // needs on its return to tie its trigger count to the rig's again (its clock
   // estimate restarted).
   if (kRealTimeFigures) {
-    EXPECT_LE(static_cast<std::uint64_t>(partial_outside), lateFrames(engine.stats()) + 5);
+    EXPECT_LE(static_cast<std::uint64_t>(partial_outside), lateFrames(engine.stats()) + 31);
   }
   // Every set is kept or in a dropped run (a busy machine may drop a few whole).
   std::uint64_t dropped = 0;

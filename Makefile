@@ -7,7 +7,7 @@ SANITIZE_DIR ?= build-asan
 TSAN_DIR ?= build-tsan
 DEMO_ARGS ?=
 
-.PHONY: deps demo build test bench accuracy calibration-accuracy sanitize clean
+.PHONY: deps demo build test bench accuracy calibration-accuracy sanitize sanitize-address sanitize-thread clean
 
 deps:
 	@bash scripts/deps.sh
@@ -29,12 +29,17 @@ test: deps
 # ASan+UBSan build of every library and test (no benchmarks), then every test; then a
 # ThreadSanitizer build of the acquisition tests, then those. Any report fails its test.
 # -O1 -g1: ~40 % less compile time than -O2 -g, and line tables are all a report needs.
+# `make -k sanitize` runs the TSan half even when the ASan half fails.
 SANITIZE_CONFIG := -G "$(GENERATOR)" -DCMAKE_BUILD_TYPE=RelWithDebInfo \
 	"-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1 -DNDEBUG" -DMOCAP_BUILD_TESTS=ON -DMOCAP_BUILD_BENCH=OFF
-sanitize: deps
+sanitize: sanitize-address sanitize-thread
+
+sanitize-address: deps
 	@cmake -S . -B $(SANITIZE_DIR) $(SANITIZE_CONFIG) -DMOCAP_SANITIZE=ON -DMOCAP_SANITIZE_THREAD=OFF >/dev/null
 	@cmake --build $(SANITIZE_DIR) -j $(JOBS)
 	cd $(SANITIZE_DIR) && ctest --output-on-failure --no-tests=error -j $(JOBS)
+
+sanitize-thread: deps
 	@cmake -S . -B $(TSAN_DIR) $(SANITIZE_CONFIG) -DMOCAP_SANITIZE=OFF -DMOCAP_SANITIZE_THREAD=ON >/dev/null
 	@cmake --build $(TSAN_DIR) -j $(JOBS) --target mocap_tests
 	cd $(TSAN_DIR) && ctest --output-on-failure --no-tests=error -j $(JOBS)

@@ -28,6 +28,15 @@ constexpr bool kRealTimeFigures = false;
 #else
 constexpr bool kRealTimeFigures = true;
 #endif
+// The drift estimate needs the lower envelope of arrival times to be as tight as an
+// idle host makes it; AddressSanitizer's slowdown (about 2x, every allocation
+// checked) widens it beyond the 10 ppm tolerance, so that figure is checked only in
+// the uninstrumented build.
+#if defined(__SANITIZE_THREAD__) || defined(__SANITIZE_ADDRESS__)
+constexpr bool kClockAccuracyFigures = false;
+#else
+constexpr bool kClockAccuracyFigures = true;
+#endif
 
 struct FrameSeen {
   std::uint64_t frame_id = 0;
@@ -226,7 +235,7 @@ TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTole
 }
 
 TEST(CaptureEngine, EstimatesEachCameraClockDriftAgainstTheSimulatorsTruth) {
-  if (!kRealTimeFigures) GTEST_SKIP() << "clock accuracy needs real-time speed (not under ThreadSanitizer)";
+  if (!kClockAccuracyFigures) GTEST_SKIP() << "clock accuracy needs real-time speed (not under a sanitizer)";
   sim::SimRigOptions options = smallRig(2, 100);
   options.clock_drift_ppm = 50;
   Rig rig(options, drivers::TriggerMode::FreeRun);

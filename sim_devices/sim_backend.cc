@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -59,6 +60,13 @@ bool FaultOptions::IsValid(std::string* error) const {
       return false;
     }
   }
+  for (const DeliveryDelay& d : delays) {
+    if (!(d.until_s > d.from_s) || !(d.delay_s >= 0.0 && d.delay_s <= 1.0)) {
+      *error = "faults.delays: camera " + std::to_string(d.camera) +
+               ": expected until_s > from_s and a delay_s in [0, 1] s";
+      return false;
+    }
+  }
   return true;
 }
 
@@ -81,6 +89,13 @@ bool SimRigOptions::IsValid(std::string* error) const {
   for (const CameraOutage& o : faults.outages) {
     if (o.camera < 0 || o.camera >= rig.cameras) {
       *error = "faults.outages: camera index " + std::to_string(o.camera) +
+               " is not in the rig (0.." + std::to_string(rig.cameras - 1) + ")";
+      return false;
+    }
+  }
+  for (const DeliveryDelay& d : faults.delays) {
+    if (d.camera < 0 || d.camera >= rig.cameras) {
+      *error = "faults.delays: camera index " + std::to_string(d.camera) +
                " is not in the rig (0.." + std::to_string(rig.cameras - 1) + ")";
       return false;
     }
@@ -171,6 +186,13 @@ bool SimRig::cameraOnline(int camera, double rig_time_s) const {
   for (const CameraOutage& o : options_.faults.outages)
     if (o.camera == camera && rig_time_s >= o.from_s && rig_time_s < o.until_s) return false;
   return true;
+}
+
+double SimRig::deliveryDelay(int camera, double rig_time_s) const {
+  double delay = 0;
+  for (const DeliveryDelay& d : options_.faults.delays)
+    if (d.camera == camera && rig_time_s >= d.from_s && rig_time_s < d.until_s) delay = std::max(delay, d.delay_s);
+  return delay;
 }
 
 bool SimRig::frameDropped(int camera, std::uint64_t frame) const {
@@ -336,6 +358,10 @@ class SimCamera final : public drivers::Camera {
       m.device_timestamp_ns = rig_->deviceTimestampNs(index_, t, frame);
       m.exposure_us = config_.exposure_us;
       m.gain_db = config_.gain_db;
+      if (realtime) {
+        const double delay = rig_->deliveryDelay(index_, t);
+        if (delay > 0) std::this_thread::sleep_for(std::chrono::duration<double>(delay));
+      }
       completeBuffer(buffer);
     }
   }

@@ -48,6 +48,16 @@ struct CameraOutage {
   double until_s = 0.0;  // rig time it is back
 };
 
+// A camera whose frames reach the host late for a while (a congested link, a loaded
+// host): each of its frames exposed in [from_s, until_s) is delivered delay_s after its
+// render. Realtime pacing only (offline pacing has no host clock to be late on).
+struct DeliveryDelay {
+  int camera = 0;
+  double from_s = 0.0;
+  double until_s = 0.0;
+  double delay_s = 0.0;
+};
+
 struct FaultOptions {
   double drop_probability = 0.0;     // each frame lost in transit with this probability
   double timestamp_jitter_ns = 0.0;  // per-frame Gaussian sigma on device timestamps
@@ -55,6 +65,7 @@ struct FaultOptions {
   // probability: a glitching clock, which the acquisition engine must flag.
   double timestamp_glitch_probability = 0.0;
   std::vector<CameraOutage> outages;
+  std::vector<DeliveryDelay> delays;
   bool IsValid(std::string* error) const;
 };
 
@@ -102,6 +113,8 @@ class SimRig {
   // Device-clock model of camera c (seconds of rig time -> device nanoseconds).
   std::int64_t deviceTimestampNs(int camera, double rig_time_s, std::uint64_t frame) const;
   bool cameraOnline(int camera, double rig_time_s) const;
+  // How late camera c's frame exposed at rig time t is delivered (faults.delays).
+  double deliveryDelay(int camera, double rig_time_s) const;
   bool frameDropped(int camera, std::uint64_t frame) const;
   // Camera c's clock rate error (its clock runs 1 + drift device seconds per second).
   double clockDrift(int camera) const { return drift_.at(static_cast<std::size_t>(camera)); }

@@ -265,6 +265,15 @@ TEST(SimRigOptions, BadValuesAreRejectedNamingTheField) {
   std::string error;
   EXPECT_FALSE(o.IsValid(&error));
   EXPECT_NE(error.find("faults.outages"), std::string::npos);
+  o = smallRig();
+  o.faults.delays.push_back({0, 1, 2, 0.007});
+  EXPECT_TRUE(o.IsValid(&error)) << error;
+  o.faults.delays.push_back({9, 1, 2, 0.007});
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("faults.delays: camera index 9"), std::string::npos) << error;
+  o.faults.delays.back() = {0, 2, 1, 0.007};
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("until_s > from_s"), std::string::npos) << error;
 }
 
 }  // namespace

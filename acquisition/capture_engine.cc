@@ -21,6 +21,12 @@ constexpr auto kReceiveWait = std::chrono::milliseconds(10);
 constexpr auto kIdleWait = std::chrono::milliseconds(5);
 // Plausible frames a camera's clock estimate needs before its frames get rig-wide keys.
 constexpr std::uint64_t kFramesToKey = 30;
+// Consecutive plausible frames whose clock says another trigger number before a keyed
+// camera is re-keyed (0.25 s at 120 Hz): one late frame or a jittered trigger never does.
+constexpr int kFramesToRekey = 30;
+// The origin follows its owner's clock estimate with this smoothing (frames): a software
+// trigger's jitter is averaged out, an estimate that settles is followed within ~0.1 s.
+constexpr double kOriginSmoothing = 16;
 
 std::uint64_t bitOf(int camera) { return std::uint64_t{1} << camera; }
 
@@ -82,12 +88,12 @@ struct CaptureEngine::State {
     std::atomic<std::uint64_t> refused_triggers{0};
     std::uint64_t logged_refused = 0;
     std::atomic<std::uint64_t> received{0}, sync_frames{0}, late{0}, implausible{0}, missing{0},
-        in_dropped{0}, clock_resets{0}, frames_in_sets{0}, unaligned{0}, after_end{0};
+        in_dropped{0}, clock_resets{0}, frames_in_sets{0}, unaligned{0}, after_end{0}, rekeys{0};
     mutable std::mutex clock_mutex;  // the receive thread only try_locks it
     ClockEstimate clock_copy;
     // The monitor's last view.
     bool logged_connected = true;
-    std::uint64_t logged_resets = 0, logged_implausible = 0;
+    std::uint64_t logged_resets = 0, logged_implausible = 0, logged_rekeys = 0;
   };
   struct Slot {
     FrameSet set;
@@ -108,10 +114,12 @@ struct CaptureEngine::State {
   // Sets begin at start_key (a trigger number or a time slot: every camera's first
   // frame in a set is of the same moment).
   std::atomic<std::uint64_t> start_key{0};
-  // Trigger grouping: host time of rig trigger 0, fixed by the first camera whose clock
-  // is known (see the receive thread).
+  // Trigger grouping: host time of rig trigger 0, set by the first camera whose clock
+  // is known and then kept on its clock estimate by one keyed camera, its owner (see the
+  // receive thread). Timestamp grouping: the centre of slot 0, fixed.
   static constexpr std::int64_t kNoOrigin = std::numeric_limits<std::int64_t>::min();
   std::atomic<std::int64_t> key_origin_ns{kNoOrigin};
+  std::atomic<int> key_origin_owner{-1};
   std::atomic<bool> cameras_stopping{false};
   std::atomic<bool> grouping{false}, receive_stop{false}, receive_done{false}, assembler_done{false},
       workers_stop{false}, control_stop{false};
@@ -494,6 +502,9 @@ bool CaptureEngine::start(std::string* error) {
       std::uint64_t offset_resets = 0;
       bool offset_known = false;
       std::int64_t key_offset = 0;
+      std::int64_t rekey_candidate = 0;  // the other trigger number the clock says, and
+      int rekey_streak = 0;              // for how many consecutive plausible frames
+      double origin_smoothed = 0;        // while this camera owns the origin
       const double rate = options_.frame_rate_hz;
       const std::int64_t tolerance_ns = options_.tolerance_s > 0
                                             ? static_cast<std::int64_t>(std::llround(options_.tolerance_s * 1e9))
@@ -532,25 +543,66 @@ bool CaptureEngine::start(std::string* error) {
           if (options_.grouping == Grouping::TriggerSequence) {
             // Trigger counts are each camera's own (from its start, or from 0 after a
             // reconnect; a camera that missed its first pulse is one behind): the
-            // rig-wide trigger number comes from the clock. Once the estimate has
-            // settled a little, this camera's count is tied to the rig's trigger grid
-            // (origin: the first camera to get there), and again after a reset of its
-            // clock. The envelope is taken from 30 plausible frames: on a loaded host the
-            // first few can all be late by more than half a period, which would key the
-            // camera one trigger off (seen under ThreadSanitizer's slowdown); the wait
-            // costs a camera that comes back 30 frames (0.25 s at 120 Hz).
-            if (offset_known && e.resets != offset_resets) offset_known = false;
-            if (!offset_known && e.frames >= kFramesToKey && usable) {
+            // rig-wide trigger number comes from the clock. Once the estimate has 30
+            // plausible frames (on a loaded host the first few can all be late by more
+            // than half a period), this camera's count is tied to the rig's trigger grid,
+            // whose origin the first camera to get there sets. The grid then stays on the
+            // clock estimate of one keyed camera, its owner (handed on when the owner's
+            // clock restarts), and every other camera keeps checking its count against
+            // it: before the first set the offset simply follows the clock as the
+            // estimates settle; after, a camera whose clock says another trigger number
+            // for 30 frames in a row is re-keyed, counted and logged -- the price is a
+            // partial set or a late frame, never a capture keyed one trigger off.
+            // Still assumed: the cameras' latency floors (readout, transport) differ by
+            // less than half a period once settled.
+            if (offset_known && e.resets != offset_resets) {
+              offset_known = false;
+              int mine = c;
+              s.key_origin_owner.compare_exchange_strong(mine, -1, std::memory_order_acq_rel);
+            }
+            if (e.frames >= kFramesToKey && usable) {
               std::int64_t origin = s.key_origin_ns.load(std::memory_order_acquire);
               if (origin == State::kNoOrigin) {
                 const std::int64_t mine =
                     item.exposure_ns - static_cast<std::int64_t>(std::llround(static_cast<double>(m.trigger_sequence) * 1e9 / rate));
                 if (s.key_origin_ns.compare_exchange_strong(origin, mine, std::memory_order_acq_rel)) origin = mine;
               }
-              key_offset = std::llround(static_cast<double>(item.exposure_ns - origin) * rate / 1e9) -
-                           static_cast<std::int64_t>(m.trigger_sequence);
-              offset_known = true;
-              offset_resets = e.resets;
+              const std::int64_t candidate = std::llround(static_cast<double>(item.exposure_ns - origin) * rate / 1e9) -
+                                             static_cast<std::int64_t>(m.trigger_sequence);
+              int owner = s.key_origin_owner.load(std::memory_order_acquire);
+              if (!offset_known) {
+                key_offset = candidate;
+                offset_known = true;
+                offset_resets = e.resets;
+                rekey_streak = 0;
+              } else if (owner != c) {
+                if (!s.grouping.load(std::memory_order_acquire)) {
+                  key_offset = candidate;  // no set made yet: follow the settling clocks
+                  rekey_streak = 0;
+                } else if (candidate == key_offset) {
+                  rekey_streak = 0;
+                } else if (rekey_streak > 0 && candidate == rekey_candidate) {
+                  if (++rekey_streak >= kFramesToRekey) {
+                    key_offset = candidate;
+                    rekey_streak = 0;
+                    cam.rekeys.fetch_add(1, std::memory_order_relaxed);
+                  }
+                } else {
+                  rekey_candidate = candidate;
+                  rekey_streak = 1;
+                }
+              }
+              if (owner == -1 && s.key_origin_owner.compare_exchange_strong(owner, c, std::memory_order_acq_rel)) {
+                owner = c;
+                origin_smoothed = static_cast<double>(origin);
+              }
+              if (owner == c) {
+                // The grid on this camera's clock: where its own frame says trigger 0 is.
+                const double here = static_cast<double>(item.exposure_ns) -
+                                    static_cast<double>(static_cast<std::int64_t>(m.trigger_sequence) + key_offset) * 1e9 / rate;
+                origin_smoothed += (here - origin_smoothed) / kOriginSmoothing;
+                s.key_origin_ns.store(static_cast<std::int64_t>(std::llround(origin_smoothed)), std::memory_order_release);
+              }
             }
             key_ready = offset_known;
             item.key = static_cast<std::uint64_t>(static_cast<std::int64_t>(m.trigger_sequence) + key_offset);
@@ -676,6 +728,13 @@ bool CaptureEngine::start(std::string* error) {
                        refused - cam.logged_refused);
           cam.logged_refused = refused;
         }
+        const std::uint64_t rekeys = cam.rekeys.load(std::memory_order_relaxed);
+        if (rekeys != cam.logged_rekeys) {
+          spdlog::warn("capture: camera {} ({}): its frames were re-keyed {} time(s): its clock put them on "
+                       "another trigger than its count did (latency floors that differ by about half a period?)",
+                       c, cam.camera->info().id, rekeys - cam.logged_rekeys);
+          cam.logged_rekeys = rekeys;
+        }
         const std::uint64_t implausible = cam.implausible.load(std::memory_order_relaxed);
         if (implausible != cam.logged_implausible) {
           spdlog::warn("capture: camera {} ({}): {} frame(s) with implausible device timestamps flagged", c,
@@ -757,6 +816,7 @@ EngineStats CaptureEngine::stats() const {
       cs.missing = cam.missing.load(std::memory_order_relaxed);
       cs.in_dropped_sets = cam.in_dropped.load(std::memory_order_relaxed);
       cs.clock_resets = cam.clock_resets.load(std::memory_order_relaxed);
+      cs.rekeys = cam.rekeys.load(std::memory_order_relaxed);
       cs.connected = cam.connected.load(std::memory_order_relaxed);
       {
         std::lock_guard lock(cam.clock_mutex);

@@ -86,6 +86,7 @@ struct CameraEngineStats {
   std::uint64_t in_dropped_sets = 0; // frames released with a dropped set
   std::uint64_t disconnects = 0;     // the driver's count
   std::uint64_t clock_resets = 0;
+  std::uint64_t rekeys = 0;          // trigger grouping: times its frames were re-keyed by its clock
   bool connected = true;
   ClockEstimate clock;
   drivers::CameraCounters device;    // the driver's counters (dropped, underruns, ...)

@@ -190,6 +190,73 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
   expectEveryFrameAccounted(stats);
 }
 
+// Camera 2's frames reach the host 7 ms late for a while: at 100 Hz that is more than
+// half a period, so its clock, learnt from those frames, puts each frame on the next
+// trigger. Its count is tied to the rig's trigger grid only through that clock.
+sim::SimRigOptions lateCameraRig(double late_until_s) {
+  sim::SimRigOptions options = smallRig(3, 100);
+  options.faults.delays.push_back(sim::DeliveryDelay{2, 0.0, late_until_s, 0.007});
+  return options;
+}
+
+TEST(CaptureEngine, ACameraLateDuringTheWarmUpIsKeyedByItsSettledClock) {
+  Rig rig(lateCameraRig(0.4), drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  CaptureEngineOptions eo = engineOptions(100);
+  eo.clock_sync_s = 0.8;  // the delay ends half-way through the warm-up
+  CaptureEngine engine(rig.pointers(), eo, &consumer);
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(1s);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 80u : 5u);
+  // Simulated cameras count the rig's triggers from 0: every frame's own count is its key.
+  std::size_t camera2_frames = 0;
+  for (const SetSeen& s : consumer.sets) {
+    for (std::size_t c = 0; c < s.frames.size(); ++c) {
+      if (!s.frames[c]) continue;
+      EXPECT_EQ(s.frames[c]->trigger_sequence, s.key) << "camera " << c << ", set " << s.sequence;
+      camera2_frames += c == 2;
+    }
+  }
+  EXPECT_GE(camera2_frames, consumer.sets.size() / 2);
+  const EngineStats stats = engine.stats();
+  for (const CameraEngineStats& c : stats.cameras) EXPECT_EQ(c.rekeys, 0u);  // settled before the first set
+  expectEveryFrameAccounted(stats);
+}
+
+TEST(CaptureEngine, ACameraKeyedOneTriggerOffIsReKeyedOnceItsClockSettles) {
+  Rig rig(lateCameraRig(1.2), drivers::TriggerMode::Hardware);
+  Recorder consumer;
+  CaptureEngine engine(rig.pointers(), engineOptions(100), &consumer);  // 0.3 s warm-up
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(2500ms);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+  const EngineStats stats = engine.stats();
+  // While it was late its frames sat one set off (the fault is real); once they arrive on
+  // time again its clock moves, and 30 frames later (0.3 s) its frames are re-keyed.
+  std::size_t off_before = 0, checked_after = 0;
+  for (const SetSeen& s : consumer.sets) {
+    if (s.frames.size() < 3 || !s.frames[2]) continue;
+    const std::uint64_t trigger = s.frames[2]->trigger_sequence;
+    if (s.key < 110) off_before += trigger != s.key;
+    if (s.key >= 170) {
+      ++checked_after;
+      for (const auto& f : s.frames)
+        if (f) EXPECT_EQ(f->trigger_sequence, s.key) << "set " << s.sequence;
+    }
+  }
+  EXPECT_GE(checked_after, kRealTimeFigures ? 60u : 5u);
+  if (kRealTimeFigures) {
+    EXPECT_GT(off_before, 40u);
+    EXPECT_EQ(stats.cameras[0].rekeys, 0u);
+    EXPECT_EQ(stats.cameras[1].rekeys, 0u);
+    EXPECT_EQ(stats.cameras[2].rekeys, 1u);
+  }
+  expectEveryFrameAccounted(stats);
+}
+
 TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTolerance) {
   sim::SimRigOptions options = smallRig(3, 100);
   options.clock_drift_ppm = 50;

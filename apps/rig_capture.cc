@@ -385,6 +385,7 @@ CaptureSummary captureFromRig(const drivers::CameraManager& manager, const forma
                                  {"implausible_timestamps", c.implausible},
                                  {"clock_warmup_frames", c.sync_frames},
                                  {"disconnects", c.disconnects},
+                                 {"rekeys", c.rekeys},
                                  {"clock", {{"valid", c.clock.valid},
                                             {"drift_ppm", c.clock.drift_ppm},
                                             {"drift_fitted", c.clock.drift_fitted},

@@ -137,14 +137,19 @@ void expectEveryFrameAccounted(const EngineStats& stats) {
   }
 }
 
+// Starts the engine, lets it run for `how_long`, and stops it; both must succeed.
+void captureFor(CaptureEngine& engine, std::chrono::milliseconds how_long) {
+  std::string error;
+  ASSERT_TRUE(engine.start(&error)) << error;
+  std::this_thread::sleep_for(how_long);
+  ASSERT_TRUE(engine.stop()) << engine.error();
+}
+
 TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrderedStageTimes) {
   Rig rig(smallRig(3, 120), drivers::TriggerMode::Hardware);
   Recorder consumer;
   CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(1s);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1s));
   const EngineStats stats = engine.stats();
   ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 100u : 10u);  // ~120 in 1 s
   // Nothing dropped but, perhaps, the set the stop cut short.
@@ -205,10 +210,7 @@ TEST(CaptureEngine, ACameraLateDuringTheWarmUpIsKeyedByItsSettledClock) {
   CaptureEngineOptions eo = engineOptions(100);
   eo.clock_sync_s = 0.8;  // the delay ends half-way through the warm-up
   CaptureEngine engine(rig.pointers(), eo, &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(1s);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1s));
   ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 80u : 5u);
   // Simulated cameras count the rig's triggers from 0: every frame's own count is its key.
   std::size_t camera2_frames = 0;
@@ -229,10 +231,7 @@ TEST(CaptureEngine, ACameraKeyedOneTriggerOffIsReKeyedOnceItsClockSettles) {
   Rig rig(lateCameraRig(1.2), drivers::TriggerMode::Hardware);
   Recorder consumer;
   CaptureEngine engine(rig.pointers(), engineOptions(100), &consumer);  // 0.3 s warm-up
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(2500ms);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 2500ms));
   const EngineStats stats = engine.stats();
   // While it was late its frames sat one set off (the fault is real); once they arrive on
   // time again its clock moves, and 30 frames later (0.3 s) its frames are re-keyed.
@@ -265,10 +264,7 @@ TEST(CaptureEngine, FreeRunningCamerasAreGroupedByTheirEstimatedClocksWithinTole
   CaptureEngineOptions eo = engineOptions(100);
   eo.grouping = Grouping::Timestamp;
   CaptureEngine engine(rig.pointers(), eo, &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(1500ms);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1500ms));
   ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 120u : 10u);
   // The truth: when each member was really exposed (rig time from its device clock).
   const double tolerance_s = 0.5 / 100;
@@ -310,10 +306,7 @@ TEST(CaptureEngine, EstimatesEachCameraClockDriftAgainstTheSimulatorsTruth) {
   CaptureEngineOptions eo = engineOptions(100);
   eo.grouping = Grouping::Timestamp;
   CaptureEngine engine(rig.pointers(), eo, &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(12s);  // the rate is fitted over >= 10 s
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 12s));  // the rate is fitted over >= 10 s
   const EngineStats stats = engine.stats();
   for (int c = 0; c < 2; ++c) {
     const ClockEstimate& e = stats.cameras[static_cast<std::size_t>(c)].clock;
@@ -330,10 +323,7 @@ TEST(CaptureEngine, ASlowPipelineCostsWholeSetsCountedAndReportedNeverCameraFram
   Recorder consumer;
   consumer.delay = 25ms;  // 40 sets/s against 120 arriving
   CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(1s);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1s));
   const EngineStats stats = engine.stats();
   EXPECT_GT(stats.dropped_sets, 40u);
   std::uint64_t reported = 0;
@@ -370,10 +360,7 @@ TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
   Rig rig(options, drivers::TriggerMode::Hardware);
   Recorder consumer;
   CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(1200ms);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1200ms));
   int partial_in_outage = 0, complete_after = 0, partial_outside = 0;
   for (std::size_t i = 0; i < consumer.sets.size(); ++i) {
     const SetSeen& s = consumer.sets[i];
@@ -425,10 +412,7 @@ TEST(CaptureEngine, FlagsExactlyTheFramesWhoseDeviceTimestampsGlitched) {
   Rig rig(options, drivers::TriggerMode::Hardware);
   Recorder consumer;
   CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
-  std::string error;
-  ASSERT_TRUE(engine.start(&error)) << error;
-  std::this_thread::sleep_for(1500ms);
-  ASSERT_TRUE(engine.stop()) << engine.error();
+  ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1500ms));
   int glitched = 0, flagged = 0;
   for (const SetSeen& s : consumer.sets) {
     for (std::size_t c = 0; c < s.frames.size(); ++c) {

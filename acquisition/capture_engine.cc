@@ -19,6 +19,8 @@ namespace {
 using drivers::hostNowNs;
 constexpr auto kReceiveWait = std::chrono::milliseconds(10);
 constexpr auto kIdleWait = std::chrono::milliseconds(5);
+// The longest the warm-up waits, beyond clock_sync_s, for every camera's rig-wide keys.
+constexpr auto kMaxExtraWarmUp = std::chrono::seconds(2);
 // Plausible frames a camera's clock estimate needs before its frames get rig-wide keys.
 constexpr std::uint64_t kFramesToKey = 30;
 // Consecutive plausible frames whose clock says another trigger number before a keyed
@@ -746,13 +748,29 @@ bool CaptureEngine::start(std::string* error) {
     }
   });
 
-  // The clock warm-up, then sets.
-  if (options_.estimate_clocks && options_.clock_sync_s > 0)
-    std::this_thread::sleep_for(std::chrono::duration<double>(options_.clock_sync_s));
-  for (const auto& cam : s.cams) {
-    if (options_.estimate_clocks && cam->received.load() == 0)
-      spdlog::warn("capture: camera {} delivered nothing during the {:.2f} s clock warm-up", cam->camera->info().id,
-                   options_.clock_sync_s);
+  // The clock warm-up, then sets. The warm-up lasts clock_sync_s and, beyond it, until
+  // every camera that delivers has rig-wide keys (kFramesToKey plausible frames: 0.6 s
+  // at 50 Hz), for at most kMaxExtraWarmUp more: one still without them then joins the
+  // sets once it has them (its first sets partial), and says so.
+  if (options_.estimate_clocks) {
+    if (options_.clock_sync_s > 0) std::this_thread::sleep_for(std::chrono::duration<double>(options_.clock_sync_s));
+    auto keyless = [&] {
+      for (const auto& cam : s.cams)
+        if (cam->received.load(std::memory_order_relaxed) > 0 && !cam->key_ready.load(std::memory_order_relaxed))
+          return true;
+      return false;
+    };
+    const auto give_up = std::chrono::steady_clock::now() + kMaxExtraWarmUp;
+    while (keyless() && std::chrono::steady_clock::now() < give_up) std::this_thread::sleep_for(kIdleWait);
+    for (const auto& cam : s.cams) {
+      if (cam->received.load() == 0)
+        spdlog::warn("capture: camera {} delivered nothing during the {:.2f} s clock warm-up", cam->camera->info().id,
+                     options_.clock_sync_s);
+      else if (!cam->key_ready.load())
+        spdlog::warn("capture: camera {}: its clock has no estimate after the warm-up ({} frames, {} implausible); "
+                     "its frames join the sets once it has one",
+                     cam->camera->info().id, cam->received.load(), cam->implausible.load());
+    }
   }
   // The first set: two periods from now, so that no camera has delivered part of it yet.
   std::uint64_t last_key = 0;

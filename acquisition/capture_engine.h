@@ -19,8 +19,10 @@
 //
 // Clocks: start() runs the cameras for `clock_sync_s` before any set is made, to
 // estimate each camera's clock against the host's (ClockSync; offset only for a
-// camera on PTP); the estimate keeps tracking drift during the capture. Frames of
-// that warm-up are released unused and counted (sync_frames).
+// camera on PTP), and on, for at most 2 s more, until every camera that delivers has
+// 30 plausible frames (its rig-wide keys come from its clock); the estimate keeps
+// tracking drift during the capture. Frames of that warm-up are released unused and
+// counted (sync_frames).
 //
 // Faults: a camera that disconnects leaves partial sets (no stall: the assembler does
 // not wait for a camera that is away); when its driver brings it back its frames join

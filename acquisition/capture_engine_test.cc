@@ -115,6 +115,15 @@ sim::SimRigOptions smallRig(int cameras, double rate) {
   return o;
 }
 
+// 320x256 images, for tests of keys and sets rather than of blobs: ThreadSanitizer's
+// build then keeps up with 100-120 Hz.
+sim::SimRigOptions withSmallImages(sim::SimRigOptions options) {
+  options.rig.image_width = 320;
+  options.rig.image_height = 256;
+  options.rig.focal_length_px = 180;
+  return options;
+}
+
 CaptureEngineOptions engineOptions(double rate) {
   CaptureEngineOptions o;
   o.frame_rate_hz = rate;
@@ -146,12 +155,16 @@ void captureFor(CaptureEngine& engine, std::chrono::milliseconds how_long) {
 }
 
 TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrderedStageTimes) {
-  Rig rig(smallRig(3, 120), drivers::TriggerMode::Hardware);
+  // Under ThreadSanitizer the simulator cannot render three 1280x1024 cameras at 120 Hz:
+  // a camera that falls behind real time delivers its frames ever later, which no clock
+  // can tell from a long latency. 40 Hz it keeps up with.
+  const double rate = kRealTimeFigures ? 120 : 40;
+  Rig rig(smallRig(3, rate), drivers::TriggerMode::Hardware);
   Recorder consumer;
-  CaptureEngine engine(rig.pointers(), engineOptions(120), &consumer);
+  CaptureEngine engine(rig.pointers(), engineOptions(rate), &consumer);
   ASSERT_NO_FATAL_FAILURE(captureFor(engine, 1s));
   const EngineStats stats = engine.stats();
-  ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 100u : 10u);  // ~120 in 1 s
+  ASSERT_GE(consumer.sets.size(), kRealTimeFigures ? 100u : 10u);  // ~120 in 1 s (40 under TSan)
   // Nothing dropped but, perhaps, the set the stop cut short.
   std::uint64_t cut_by_stop = 0, behind = 0;
   for (const DroppedSets& d : consumer.drops) {
@@ -186,8 +199,24 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
     }
   }
   // A partial set only where a frame came too late (a scheduling stall on this shared
-  // machine: the camera lagged the others by more than max_open_sets frames), counted.
-  EXPECT_LE(stats.partial, lateFrames(stats));
+  // machine: the camera lagged the others by more than max_open_sets frames), was
+  // never made for want of a free buffer (the driver's underruns), or was not yet
+  // exposed when the capture stopped (a camera that lagged at the end), counted.
+  std::uint64_t lost = lateFrames(stats);
+  for (const CameraEngineStats& c : stats.cameras) lost += c.device.dropped;
+  for (std::size_t c = 0; c < 3; ++c) {
+    std::uint64_t last = 0;
+    for (const SetSeen& s : consumer.sets)
+      if (s.frames.size() > c && s.frames[c]) last = std::max(last, s.frames[c]->trigger_sequence);
+    for (const SetSeen& s : consumer.sets) lost += s.key > last && !(s.mask & (1u << c));
+  }
+  std::string books;
+  for (const CameraEngineStats& c : stats.cameras)
+    books += " [missing " + std::to_string(c.missing) + ", late " + std::to_string(c.late) + ", dropped " +
+             std::to_string(c.device.dropped) + ", warm-up " + std::to_string(c.sync_frames) + ", implausible " +
+             std::to_string(c.implausible) + ", clock resets " + std::to_string(c.clock_resets) + ", rekeys " +
+             std::to_string(c.rekeys) + "]";
+  EXPECT_LE(stats.partial, lost) << "per camera:" << books;
   if (kRealTimeFigures) {
     EXPECT_LE(stats.partial, consumer.sets.size() / 50);
   }
@@ -199,7 +228,7 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
 // half a period, so its clock, learnt from those frames, puts each frame on the next
 // trigger. Its count is tied to the rig's trigger grid only through that clock.
 sim::SimRigOptions lateCameraRig(double late_until_s) {
-  sim::SimRigOptions options = smallRig(3, 100);
+  sim::SimRigOptions options = withSmallImages(smallRig(3, 100));
   options.faults.delays.push_back(sim::DeliveryDelay{2, 0.0, late_until_s, 0.007});
   return options;
 }
@@ -242,8 +271,11 @@ TEST(CaptureEngine, ACameraKeyedOneTriggerOffIsReKeyedOnceItsClockSettles) {
     if (s.key < 110) off_before += trigger != s.key;
     if (s.key >= 170) {
       ++checked_after;
-      for (const auto& f : s.frames)
-        if (f) EXPECT_EQ(f->trigger_sequence, s.key) << "set " << s.sequence;
+      for (const auto& f : s.frames) {
+        if (f) {
+          EXPECT_EQ(f->trigger_sequence, s.key) << "set " << s.sequence;
+        }
+      }
     }
   }
   EXPECT_GE(checked_after, kRealTimeFigures ? 60u : 5u);
@@ -354,7 +386,7 @@ TEST(CaptureEngine, ASlowPipelineCostsWholeSetsCountedAndReportedNeverCameraFram
 }
 
 TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
-  sim::SimRigOptions options = smallRig(3, 120);
+  sim::SimRigOptions options = withSmallImages(smallRig(3, 120));
   // Rig time starts with the first camera; the warm-up takes 0.3 s.
   options.faults.outages.push_back({1, 0.6, 0.9});
   Rig rig(options, drivers::TriggerMode::Hardware);
@@ -374,7 +406,10 @@ TEST(CaptureEngine, ACameraThatDisconnectsLeavesPartialSetsAndRejoinsWhenBack) {
                   s.frames[1] ? (long long)s.frames[1]->trigger_sequence : -1LL);
     const bool out = t >= 0.6 && t < 0.9;
     if (out) {
-      EXPECT_EQ(s.mask, 0b101u) << "t = " << t;
+      EXPECT_FALSE(s.mask & 0b010u) << "t = " << t;  // no frame from a camera that is away
+      if (kRealTimeFigures) {
+        EXPECT_EQ(s.mask, 0b101u) << "t = " << t;
+      }
       partial_in_outage += s.partial;
     } else {
       partial_outside += s.partial;

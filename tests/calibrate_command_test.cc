@@ -25,12 +25,7 @@ namespace {
 using cli_test::CommandResult;
 using cli_test::mocap;
 
-std::string freshDir(const std::string& name) {
-  const std::filesystem::path p = std::filesystem::path(MOCAP_BINARY_DIR) / "test-output" / name;
-  std::filesystem::remove_all(p);
-  std::filesystem::create_directories(p);
-  return p.string();
-}
+using cli_test::freshDir;
 
 // The simulated rig the commands record from (same options as the command line's).
 sim::SimRig truthRig(int cameras) {

@@ -24,12 +24,7 @@ namespace fs = std::filesystem;
 using cli_test::CommandResult;
 using cli_test::mocap;
 
-std::string freshDir(const std::string& name) {
-  const fs::path p = fs::path(MOCAP_BINARY_DIR) / "test-output" / name;
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p.string();
-}
+using cli_test::freshDir;
 
 std::string writeFile(const std::string& path, const std::string& text) {
   std::ofstream(path) << text;

@@ -29,12 +29,8 @@ namespace fs = std::filesystem;
 using cli_test::CommandResult;
 using cli_test::mocap;
 
-std::string freshDir(const std::string& name) {
-  const fs::path p = fs::path(MOCAP_BINARY_DIR) / "test-output" / name;
-  fs::remove_all(p);
-  fs::create_directories(p.parent_path());
-  return p.string();
-}
+// The take folder's parent only: `mocap capture` creates the take.
+std::string freshDir(const std::string& name) { return cli_test::freshDir(name, /*create=*/false); }
 
 nlohmann::json readJson(const std::string& path) {
   std::ifstream f(path);

@@ -6,6 +6,7 @@
 
 #include <array>
 #include <cstdio>
+#include <filesystem>
 #include <string>
 
 namespace mocap::cli_test {
@@ -24,6 +25,15 @@ inline CommandResult mocap(const std::string& args) {
   while (std::fgets(buffer.data(), buffer.size(), pipe)) output += buffer.data();
   const int status = pclose(pipe);
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, output};
+}
+
+// A fresh folder `name` under the build's test-output/ (emptied if it was there). With
+// create = false only its parent is made: for a command that must create it itself.
+inline std::string freshDir(const std::string& name, bool create = true) {
+  const std::filesystem::path p = std::filesystem::path(MOCAP_BINARY_DIR) / "test-output" / name;
+  std::filesystem::remove_all(p);
+  std::filesystem::create_directories(create ? p : p.parent_path());
+  return p.string();
 }
 
 }  // namespace mocap::cli_test

@@ -54,12 +54,8 @@ constexpr std::int64_t kMs = 1'000'000;
 // The promise: at most the last 100 ms of frames lost to a kill.
 constexpr std::int64_t kLossBudgetNs = 100 * kMs;
 
-std::string freshDir(const std::string& name) {
-  const fs::path p = fs::path(MOCAP_BINARY_DIR) / "test-output" / "take_crash" / name;
-  fs::remove_all(p);
-  fs::create_directories(p.parent_path());
-  return p.string();
-}
+// The take folder's parent only: `mocap capture` creates the take.
+std::string freshDir(const std::string& name) { return cli_test::freshDir("take_crash/" + name, /*create=*/false); }
 
 // The clock of the take's stamps (CLOCK_MONOTONIC, as steady_clock on Linux).
 std::int64_t monotonicNs() {

@@ -1,8 +1,6 @@
 #include "formats/c3d.h"
 
 #include <gtest/gtest.h>
-#include <signal.h>
-#include <sys/resource.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -18,6 +16,8 @@
 #include <random>
 #include <string>
 #include <vector>
+
+#include "tests/test_files.h"
 
 // The replacement operator delete below frees what the replacement operator new
 // mallocs; GCC cannot see that pairing across the inlined standard library.
@@ -460,23 +460,17 @@ TEST(WriteC3d, AFailedWriteLeavesThePreviousFileAndNoTemporary) {
   const std::string path = tempPath("atomic.c3d");
   writeC3d(path, syntheticData(2, 1, 0, 0, 1));
   const Bytes before = readBytes(path);
-  struct sigaction ignore {}, old_action {};
-  ignore.sa_handler = SIG_IGN;
-  ASSERT_EQ(sigaction(SIGXFSZ, &ignore, &old_action), 0);
-  rlimit old_limit{};
-  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old_limit), 0);
-  rlimit limit = old_limit;
-  limit.rlim_cur = 4096;
-  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &limit), 0);
   bool threw = false;
-  try {
-    writeC3d(path, syntheticData(2000, 10, 0, 0, 2));  // 2000 x 10 x 16 bytes of points
-  } catch (const std::runtime_error& e) {
-    threw = true;
-    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+  {
+    test_files::FileSizeLimit limit(4096);
+    ASSERT_TRUE(limit.ok());
+    try {
+      writeC3d(path, syntheticData(2000, 10, 0, 0, 2));  // 2000 x 10 x 16 bytes of points
+    } catch (const std::runtime_error& e) {
+      threw = true;
+      EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
+    }
   }
-  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &old_limit), 0);
-  ASSERT_EQ(sigaction(SIGXFSZ, &old_action, nullptr), 0);
   EXPECT_TRUE(threw);
   EXPECT_EQ(readBytes(path), before) << "the previous file is untouched";
   EXPECT_FALSE(std::filesystem::exists(path + ".tmp"));

@@ -15,6 +15,8 @@
 #include <string>
 #include <vector>
 
+#include "tests/test_files.h"
+
 namespace mocap::formats {
 namespace {
 
@@ -22,17 +24,10 @@ namespace fs = std::filesystem;
 
 // A fresh folder per test (and process: two builds may run the suite at once),
 // removed at the end.
-class CalibrationFileTest : public ::testing::Test {
+class CalibrationFileTest : public test_files::TempDirTest {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() / (std::string("mocap_calibration_test_") + info->name() + "_" + std::to_string(::getpid()));
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-  std::string path(const std::string& name) const { return (dir_ / name).string(); }
-  fs::path dir_;
+  CalibrationFileTest() : TempDirTest("calibration_test") {}
+  std::string path(const std::string& name) const { return (root_ / name).string(); }
 };
 
 std::string slurp(const std::string& path) {
@@ -476,7 +471,7 @@ TEST_F(CalibrationFileTest, NotYamlAndMissingFiles) {
     EXPECT_EQ(std::string(e.what()), missing + ": cannot open the calibration file (no such file)");
   }
   try {
-    readCalibrationFile(dir_.string());
+    readCalibrationFile(root_.string());
     ADD_FAILURE();
   } catch (const CalibrationFileError& e) {
     EXPECT_NE(std::string(e.what()).find("not a regular file"), std::string::npos) << e.what();

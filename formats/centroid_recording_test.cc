@@ -1,8 +1,6 @@
 #include "formats/centroid_recording.h"
 
 #include <gtest/gtest.h>
-#include <signal.h>
-#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -25,6 +23,8 @@
 #include <thread>
 #include <vector>
 
+#include "tests/test_files.h"
+
 // Counts allocations while g_count_allocations is set, so that a test can show the
 // writer's steady state allocates nothing per record.
 #pragma GCC diagnostic ignored "-Wmismatched-new-delete"
@@ -46,17 +46,10 @@ namespace {
 namespace fs = std::filesystem;
 using Bytes = std::vector<char>;
 
-class CentroidRecordingTest : public ::testing::Test {
+class CentroidRecordingTest : public test_files::TempDirTest {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    root_ = fs::temp_directory_path() / (std::string("mocap_take_test_") + info->name() + "_" + std::to_string(::getpid()));
-    fs::remove_all(root_);
-    fs::create_directories(root_);
-  }
-  void TearDown() override { fs::remove_all(root_); }
+  CentroidRecordingTest() : TempDirTest("take_test") {}
   std::string dir(const std::string& name) const { return (root_ / name).string(); }
-  fs::path root_;
 };
 
 TakeInfo sampleInfo(int cameras) {
@@ -783,24 +776,18 @@ TEST_F(CentroidRecordingTest, AWriteFailureKeepsTheWholeChunksAndRefusesEveryLat
   writer.write(record(0, 1, 0, 10));
   writer.flush();
   const auto good_size = fs::file_size(take_dir + "/centroids.bin");
-  struct sigaction ignore {}, old_action {};
-  ignore.sa_handler = SIG_IGN;
-  ASSERT_EQ(sigaction(SIGXFSZ, &ignore, &old_action), 0);
-  rlimit old_limit{};
-  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old_limit), 0);
-  rlimit limit = old_limit;
-  limit.rlim_cur = good_size + 100;
-  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &limit), 0);
-  writer.write(record(0, 2, 0, 50));  // 1244 bytes: only 100 fit
   bool threw = false;
-  try {
-    writer.flush();
-  } catch (const TakeError& e) {
-    threw = true;
-    EXPECT_NE(std::string(e.what()).find("cannot write chunk 1"), std::string::npos) << e.what();
+  {
+    test_files::FileSizeLimit limit(good_size + 100);
+    ASSERT_TRUE(limit.ok());
+    writer.write(record(0, 2, 0, 50));  // 1244 bytes: only 100 fit
+    try {
+      writer.flush();
+    } catch (const TakeError& e) {
+      threw = true;
+      EXPECT_NE(std::string(e.what()).find("cannot write chunk 1"), std::string::npos) << e.what();
+    }
   }
-  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &old_limit), 0);
-  ASSERT_EQ(sigaction(SIGXFSZ, &old_action, nullptr), 0);
   EXPECT_TRUE(threw);
   EXPECT_THROW(writer.write(record(0, 3)), TakeError);
   EXPECT_THROW(writer.flush(), TakeError);

@@ -9,24 +9,19 @@
 #include <string>
 #include <vector>
 
+#include "tests/test_files.h"
+
 namespace mocap::formats {
 namespace {
 
 namespace fs = std::filesystem;
 using Bytes = std::vector<char>;
 
-class RawFramesTest : public ::testing::Test {
+class RawFramesTest : public test_files::TempDirTest {
  protected:
-  void SetUp() override {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    root_ = fs::temp_directory_path() / (std::string("mocap_raw_test_") + info->name() + "_" + std::to_string(::getpid()));
-    fs::remove_all(root_);
-    fs::create_directories(root_);
-  }
-  void TearDown() override { fs::remove_all(root_); }
+  RawFramesTest() : TempDirTest("raw_test") {}
   std::string dir() const { return root_.string(); }
   std::string bin() const { return (root_ / "raw.bin").string(); }
-  fs::path root_;
 };
 
 Bytes readBytes(const std::string& path) {

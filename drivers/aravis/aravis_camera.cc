@@ -6,8 +6,10 @@
 #include <algorithm>
 #include <array>
 #include <bit>
+#include <chrono>
 #include <cmath>
 #include <cstring>
+#include <thread>
 
 #include "drivers/aravis/aravis_genicam.h"
 #include "drivers/aravis/aravis_glib.h"
@@ -737,6 +739,14 @@ void AravisCamera::handleControlLost() {
     dead = camera_;
     camera_ = nullptr;
   }
+  // Aravis emits "control-lost" from the device's heartbeat thread, which still holds a
+  // reference to the device until the emission returns. onControlLost() wakes this
+  // thread before then: dropping our reference at once can leave that one the last,
+  // and the device is then finalized on its own heartbeat thread, which joins itself
+  // (GLib-ERROR "Resource deadlock avoided" in g_system_thread_wait, seen once in
+  // aravis_reconnect_test). The emission returns microseconds after the handler; the
+  // supervisor may block, so it waits 100 ms before letting go.
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));
   g_object_unref(dead);  // may wait for its leave-control request to time out
   spdlog::info("{}: closed; looking for {} (serial {}, address {}){}", info().id, device_.device_id,
                device_.serial, device_.address,

@@ -201,7 +201,8 @@ TEST(CaptureEngine, HardwareTriggeredCamerasGiveCompleteConsecutiveSetsWithOrder
   // A partial set only where a frame came too late (a scheduling stall on this shared
   // machine: the camera lagged the others by more than max_open_sets frames), was
   // never made for want of a free buffer (the driver's underruns), or was not yet
-  // exposed when the capture stopped (a camera that lagged at the end), counted.
+  // exposed when the capture stopped (a camera that lagged at the end), counted. (A
+  // bound, not an equation: a late frame past a camera's last in a set counts twice.)
   std::uint64_t lost = lateFrames(stats);
   for (const CameraEngineStats& c : stats.cameras) lost += c.device.dropped;
   for (std::size_t c = 0; c < 3; ++c) {

@@ -50,7 +50,9 @@ struct CameraOutage {
 
 // A camera whose frames reach the host late for a while (a congested link, a loaded
 // host): each of its frames exposed in [from_s, until_s) is delivered delay_s after its
-// render. Realtime pacing only (offline pacing has no host clock to be late on).
+// render. Realtime pacing only (offline pacing has no host clock to be late on). One
+// thread renders and delivers, so a delay longer than a frame period also holds back
+// the frames after it: the camera falls behind the rig's clock.
 struct DeliveryDelay {
   int camera = 0;
   double from_s = 0.0;

@@ -34,21 +34,22 @@ class TempDirTest : public ::testing::Test {
 
 // For its scope, a write that would take one of this process's files past `bytes`
 // fails with EFBIG (SIGXFSZ ignored, so the process lives on); both are restored at the
-// end of the scope. ok() says whether the limit took.
+// end of the scope (only what was changed). ok() says whether the limit took.
 class FileSizeLimit {
  public:
   explicit FileSizeLimit(rlim_t bytes) {
     struct sigaction ignore {};
     ignore.sa_handler = SIG_IGN;
     if (sigaction(SIGXFSZ, &ignore, &old_action_) != 0) return;
+    signal_set_ = true;
     if (getrlimit(RLIMIT_FSIZE, &old_limit_) != 0) return;
     rlimit limit = old_limit_;
     limit.rlim_cur = bytes;
     ok_ = setrlimit(RLIMIT_FSIZE, &limit) == 0;
   }
   ~FileSizeLimit() {
-    setrlimit(RLIMIT_FSIZE, &old_limit_);
-    sigaction(SIGXFSZ, &old_action_, nullptr);
+    if (ok_) setrlimit(RLIMIT_FSIZE, &old_limit_);
+    if (signal_set_) sigaction(SIGXFSZ, &old_action_, nullptr);
   }
   FileSizeLimit(const FileSizeLimit&) = delete;
   FileSizeLimit& operator=(const FileSizeLimit&) = delete;
@@ -57,6 +58,7 @@ class FileSizeLimit {
  private:
   struct sigaction old_action_ {};
   rlimit old_limit_{};
+  bool signal_set_ = false;
   bool ok_ = false;
 };
 
